@@ -1,0 +1,972 @@
+//! The knowledge base: one TOML file per robot, typed, validated and converted to SI on load.
+//!
+//! The file (`config/robuter.toml`) speaks the paper's units, millimetres and degrees, with
+//! the unit in each key's name. [`KnowledgeBase`] holds the same content in SI units (m,
+//! rad, s); nothing else in the controller converts units. A wrong key, a missing key or a
+//! value out of range fails with the file, the key and the reason ([`ConfigError`]).
+
+use crate::frames::{ARM_JOINTS, SONAR_COUNT};
+use serde::Deserialize;
+use std::f64::consts::PI;
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+/// The knowledge base shipped with the controller, compiled in (used when no file is given).
+pub const EMBEDDED_ROBUTER: &str = include_str!("../../config/robuter.toml");
+
+/// Why a knowledge-base file was refused: which file, which key, and why.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConfigError {
+    /// The file (or `<embedded>`).
+    pub file: PathBuf,
+    /// The key, as a dotted TOML path (`arm.joints.q_min_deg[2]`); empty for a syntax error.
+    pub key: String,
+    /// What is wrong with it.
+    pub reason: String,
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if self.key.is_empty() {
+            write!(f, "{}: {}", self.file.display(), self.reason)
+        } else {
+            write!(
+                f,
+                "{}: key `{}`: {}",
+                self.file.display(),
+                self.key,
+                self.reason
+            )
+        }
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+/// Where an agent runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Host {
+    /// The robot's on-board PC.
+    Onboard,
+    /// The operator's off-board PC.
+    Offboard,
+}
+
+/// One agent of the architecture: id, host, and for RT agents rate, priority and CPU.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AgentConfig {
+    /// Agent id (the `sender` of its frames).
+    pub id: u32,
+    /// Where it runs.
+    pub host: Host,
+    /// Loop rate (Hz), for agents with a realtime loop.
+    pub rate_hz: Option<f64>,
+    /// SCHED_FIFO priority (1..=99), for agents with a realtime loop.
+    pub priority: Option<u8>,
+    /// CPU to pin the loop thread to.
+    pub cpu: Option<usize>,
+}
+
+impl AgentConfig {
+    /// Loop period in ns (the rate is validated to be present for RT agents).
+    pub fn period_ns(&self) -> u64 {
+        (1e9 / self.rate_hz.unwrap_or(1.0)).round() as u64
+    }
+}
+
+/// The agents of the robot.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Agents {
+    /// Supervisory Agent.
+    pub sa: AgentConfig,
+    /// Piloting layer of the mobile base.
+    pub plmra: AgentConfig,
+    /// Piloting layer of the manipulator.
+    pub plara: AgentConfig,
+    /// Operative layer of the mobile base.
+    pub olmra: AgentConfig,
+    /// Operative layer of the manipulator.
+    pub olara: AgentConfig,
+    /// The simulated plant.
+    pub sim_plant: AgentConfig,
+}
+
+/// The CAN bus of the robot.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CanConfig {
+    /// SocketCAN interface name.
+    pub interface: String,
+    /// Bit rate (bit/s).
+    pub bitrate: u32,
+    /// Highest accepted worst-case bus load (0..1).
+    pub max_load: f64,
+}
+
+/// Geometry and actuator limits of the differential-drive base (SI).
+#[derive(Debug, Clone, PartialEq)]
+pub struct BaseGeometry {
+    /// Z_B, height of R_B above the floor (m).
+    pub z_b: f64,
+    /// Driven wheel radius (m) (the paper's r is the diameter).
+    pub wheel_radius: f64,
+    /// L, half the distance between the driven wheels (m).
+    pub half_track: f64,
+    /// Encoder counts per wheel revolution.
+    pub encoder_ticks_per_rev: u32,
+    /// Outline in R_B: front edge x (m, > 0).
+    pub outline_front: f64,
+    /// Outline in R_B: rear edge distance behind O_B (m, > 0; the edge is at −rear).
+    pub outline_rear: f64,
+    /// Outline in R_B: half width (m).
+    pub outline_half_width: f64,
+    /// Largest wheel speed (rad/s).
+    pub wheel_speed_max: f64,
+    /// Largest wheel acceleration (rad/s²).
+    pub wheel_accel_max: f64,
+}
+
+impl BaseGeometry {
+    /// Wheel distance per encoder count (m).
+    pub fn metres_per_tick(&self) -> f64 {
+        2.0 * PI * self.wheel_radius / f64::from(self.encoder_ticks_per_rev)
+    }
+}
+
+/// Pose of a sensor in R_B.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SensorPose {
+    /// x in R_B (m).
+    pub x: f64,
+    /// y in R_B (m).
+    pub y: f64,
+    /// Heading of the sensor axis in R_B (rad).
+    pub heading: f64,
+}
+
+/// The sonar belt.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SonarConfig {
+    /// Shortest measurable range (m).
+    pub range_min: f64,
+    /// Longest range (m); no echo reads this.
+    pub range_max: f64,
+    /// Full opening angle of a sensor's cone (rad).
+    pub cone: f64,
+    /// Rate of a full belt sweep (Hz).
+    pub rate_hz: f64,
+    /// The 24 sensors, in belt order.
+    pub sensors: [SensorPose; SONAR_COUNT],
+}
+
+/// The front laser measurement system.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LaserConfig {
+    /// Mounting pose in R_B.
+    pub pose: SensorPose,
+    /// Number of beams of a scan.
+    pub beams: usize,
+    /// Field of view (rad), centred on the heading.
+    pub fov: f64,
+    /// Shortest valid range (m).
+    pub range_min: f64,
+    /// Longest range (m).
+    pub range_max: f64,
+    /// Scan rate (Hz).
+    pub rate_hz: f64,
+}
+
+/// One row of the Modified Denavit-Hartenberg table (SI).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MdhRow {
+    /// α_k (rad).
+    pub alpha: f64,
+    /// d_k (m).
+    pub d: f64,
+    /// a_k (m).
+    pub a: f64,
+    /// θ_k offset (rad): the fixed angle of a fixed row, added to q of a joint row.
+    pub theta: f64,
+    /// Joint index 0..6 driving θ_k, `None` for a fixed transform.
+    pub joint: Option<usize>,
+}
+
+/// The ULM manipulator: mounting, MDH table, joint limits, gripper (SI).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ArmConfig {
+    /// O_M in R_B: X_M, Y_M, Z_M (m).
+    pub mount: [f64; 3],
+    /// MDH rows in chain order (Table 1).
+    pub mdh: Vec<MdhRow>,
+    /// Lower joint limits (rad).
+    pub q_min: [f64; ARM_JOINTS],
+    /// Upper joint limits (rad).
+    pub q_max: [f64; ARM_JOINTS],
+    /// Velocity limits (rad/s).
+    pub v_max: [f64; ARM_JOINTS],
+    /// Acceleration limits (rad/s²).
+    pub a_max: [f64; ARM_JOINTS],
+    /// Jerk limits (rad/s³).
+    pub j_max: [f64; ARM_JOINTS],
+    /// Mass carried by the effort sensor (kg).
+    pub gripper_mass: f64,
+    /// Time for the gripper to open or close fully (s).
+    pub gripper_stroke_time: f64,
+}
+
+/// Safety limits that hold in every mode (DESIGN "Safety rules").
+#[derive(Debug, Clone, PartialEq)]
+pub struct SafetyLimits {
+    /// Direct mode: stop when no command arrived for this long (s).
+    pub command_watchdog: f64,
+    /// Commands older than this at receipt, or stamped in the future by more, are stale (s).
+    pub command_max_age: f64,
+    /// Each card's own watchdog (s).
+    pub card_watchdog: f64,
+    /// Stop distance between the base outline and an obstacle (m).
+    pub proximity_stop: f64,
+    /// Slow-down distance (m).
+    pub proximity_slow: f64,
+}
+
+/// Parameters of autonomous navigation (SI).
+#[derive(Debug, Clone, PartialEq)]
+pub struct NavigationParams {
+    /// Position tolerance at the target (m).
+    pub position_tolerance: f64,
+    /// Heading tolerance at the target (rad).
+    pub heading_tolerance: f64,
+    /// Forward speed limit (m/s).
+    pub v_max: f64,
+    /// Yaw rate limit (rad/s).
+    pub omega_max: f64,
+    /// Forward acceleration limit (m/s²).
+    pub a_max: f64,
+    /// Yaw acceleration limit (rad/s²).
+    pub alpha_max: f64,
+    /// Clearance to keep between the outline and obstacles (m).
+    pub clearance: f64,
+    /// Obstacles farther than this are ignored by the avoidance (m).
+    pub lookahead: f64,
+}
+
+/// The whole knowledge base of one robot, in SI units.
+#[derive(Debug, Clone, PartialEq)]
+pub struct KnowledgeBase {
+    /// Where it was read from (`<embedded>` for the compiled-in default).
+    pub source: PathBuf,
+    /// Robot id, part of every service name.
+    pub robot_id: String,
+    /// Human name of the robot.
+    pub robot_name: String,
+    /// The agents.
+    pub agents: Agents,
+    /// The CAN bus.
+    pub can: CanConfig,
+    /// The mobile base.
+    pub base: BaseGeometry,
+    /// The sonar belt.
+    pub sonar: SonarConfig,
+    /// The front laser.
+    pub laser: LaserConfig,
+    /// The manipulator.
+    pub arm: ArmConfig,
+    /// Safety limits.
+    pub safety: SafetyLimits,
+    /// Navigation parameters.
+    pub navigation: NavigationParams,
+}
+
+impl KnowledgeBase {
+    /// Reads and validates a knowledge-base file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
+            file: path.to_owned(),
+            key: String::new(),
+            reason: format!("cannot read: {e}"),
+        })?;
+        Self::parse(&text, path)
+    }
+
+    /// The compiled-in RobuTER/ULM knowledge base.
+    pub fn embedded() -> Self {
+        Self::parse(EMBEDDED_ROBUTER, Path::new("<embedded>"))
+            .expect("the embedded knowledge base is validated by the tests")
+    }
+
+    /// Loads `path` if given, else the embedded default.
+    pub fn load_or_embedded(path: Option<&Path>) -> Result<Self, ConfigError> {
+        match path {
+            Some(p) => Self::load(p),
+            None => Ok(Self::embedded()),
+        }
+    }
+
+    /// Parses and validates knowledge-base text; `file` names it in errors.
+    pub fn parse(text: &str, file: &Path) -> Result<Self, ConfigError> {
+        let de = toml::Deserializer::parse(text).map_err(|e| ConfigError {
+            file: file.to_owned(),
+            key: String::new(),
+            reason: e.to_string().trim_end().to_owned(),
+        })?;
+        let raw: raw::File = serde_path_to_error::deserialize(de).map_err(|e| {
+            let key = e.path().to_string();
+            let inner = e.into_inner();
+            ConfigError {
+                file: file.to_owned(),
+                key: if key == "." { String::new() } else { key },
+                reason: inner.message().to_owned(),
+            }
+        })?;
+        let mut v = Validator { file, first: None };
+        let kb = raw.into_si(&mut v, file);
+        match v.first {
+            Some(e) => Err(e),
+            None => Ok(kb),
+        }
+    }
+
+    /// Loop rate of OLMRA (Hz).
+    pub fn base_rate_hz(&self) -> f64 {
+        self.agents.olmra.rate_hz.unwrap_or(200.0)
+    }
+
+    /// Loop rate of OLARA (Hz).
+    pub fn arm_rate_hz(&self) -> f64 {
+        self.agents.olara.rate_hz.unwrap_or(500.0)
+    }
+
+    /// Returns a copy with both operative loop rates set (for benches and tests).
+    pub fn with_loop_rates(mut self, base_hz: f64, arm_hz: f64) -> Self {
+        self.agents.olmra.rate_hz = Some(base_hz);
+        self.agents.olara.rate_hz = Some(arm_hz);
+        self
+    }
+}
+
+/// Collects the first validation error (later checks still run but are not reported).
+struct Validator<'a> {
+    file: &'a Path,
+    first: Option<ConfigError>,
+}
+
+impl Validator<'_> {
+    fn fail(&mut self, key: impl Into<String>, reason: impl Into<String>) {
+        if self.first.is_none() {
+            self.first = Some(ConfigError {
+                file: self.file.to_owned(),
+                key: key.into(),
+                reason: reason.into(),
+            });
+        }
+    }
+
+    /// Checks `lo <= x <= hi` (and finiteness); returns x.
+    fn range(&mut self, key: &str, x: f64, lo: f64, hi: f64) -> f64 {
+        if !x.is_finite() || x < lo || x > hi {
+            self.fail(key, format!("{x} is out of range [{lo}, {hi}]"));
+        }
+        x
+    }
+
+    /// Checks `x > 0` and `x <= hi`; returns x.
+    fn positive(&mut self, key: &str, x: f64, hi: f64) -> f64 {
+        if !x.is_finite() || x <= 0.0 || x > hi {
+            self.fail(key, format!("{x} must be > 0 and <= {hi}"));
+        }
+        x
+    }
+}
+
+const MM: f64 = 1e-3;
+const DEG: f64 = PI / 180.0;
+
+/// The file's shape, in the file's units; `deny_unknown_fields` everywhere.
+mod raw {
+    use super::*;
+
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    pub struct File {
+        robot: Robot,
+        agents: Agents,
+        can: Can,
+        base: Base,
+        arm: Arm,
+        safety: Safety,
+        navigation: Navigation,
+    }
+
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Robot {
+        id: String,
+        name: String,
+    }
+
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Agent {
+        id: u32,
+        host: Host,
+        rate_hz: Option<f64>,
+        priority: Option<u8>,
+        cpu: Option<usize>,
+    }
+
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Agents {
+        sa: Agent,
+        plmra: Agent,
+        plara: Agent,
+        olmra: Agent,
+        olara: Agent,
+        sim_plant: Agent,
+    }
+
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Can {
+        interface: String,
+        bitrate: u32,
+        max_load: f64,
+    }
+
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Base {
+        z_b_mm: f64,
+        wheel_diameter_mm: f64,
+        half_track_mm: f64,
+        encoder_ticks_per_rev: u32,
+        outline_front_mm: f64,
+        outline_rear_mm: f64,
+        outline_half_width_mm: f64,
+        wheel_speed_max_deg_s: f64,
+        wheel_accel_max_deg_s2: f64,
+        sonar: Sonar,
+        laser: Laser,
+    }
+
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Sonar {
+        range_min_mm: f64,
+        range_max_mm: f64,
+        cone_deg: f64,
+        rate_hz: f64,
+        sensors: Vec<[f64; 3]>,
+    }
+
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Laser {
+        x_mm: f64,
+        y_mm: f64,
+        heading_deg: f64,
+        beams: usize,
+        fov_deg: f64,
+        range_min_mm: f64,
+        range_max_mm: f64,
+        rate_hz: f64,
+    }
+
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Arm {
+        mount_mm: [f64; 3],
+        mdh: Vec<Mdh>,
+        joints: Joints,
+        gripper: Gripper,
+    }
+
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Mdh {
+        alpha_deg: f64,
+        d_mm: f64,
+        a_mm: f64,
+        joint: Option<usize>,
+        theta_deg: Option<f64>,
+    }
+
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Joints {
+        q_min_deg: [f64; ARM_JOINTS],
+        q_max_deg: [f64; ARM_JOINTS],
+        v_max_deg_s: [f64; ARM_JOINTS],
+        a_max_deg_s2: [f64; ARM_JOINTS],
+        j_max_deg_s3: [f64; ARM_JOINTS],
+    }
+
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Gripper {
+        mass_kg: f64,
+        stroke_time_ms: f64,
+    }
+
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Safety {
+        command_watchdog_ms: f64,
+        command_max_age_ms: f64,
+        card_watchdog_ms: f64,
+        proximity_stop_mm: f64,
+        proximity_slow_mm: f64,
+    }
+
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Navigation {
+        position_tolerance_mm: f64,
+        heading_tolerance_deg: f64,
+        v_max_mm_s: f64,
+        omega_max_deg_s: f64,
+        a_max_mm_s2: f64,
+        alpha_max_deg_s2: f64,
+        clearance_mm: f64,
+        lookahead_mm: f64,
+    }
+
+    fn agent(v: &mut Validator<'_>, name: &str, a: Agent, realtime: bool) -> AgentConfig {
+        if realtime {
+            match a.rate_hz {
+                Some(r) => {
+                    v.range(&format!("agents.{name}.rate_hz"), r, 1.0, 10_000.0);
+                }
+                None => v.fail(
+                    format!("agents.{name}.rate_hz"),
+                    "missing: this agent runs a realtime loop",
+                ),
+            }
+        }
+        if let Some(p) = a.priority
+            && !(1..=99).contains(&p)
+        {
+            v.fail(
+                format!("agents.{name}.priority"),
+                format!("{p} is not a SCHED_FIFO priority (1..=99)"),
+            );
+        }
+        if let Some(c) = a.cpu
+            && c >= 1024
+        {
+            v.fail(
+                format!("agents.{name}.cpu"),
+                format!("{c} is not a CPU number"),
+            );
+        }
+        AgentConfig {
+            id: a.id,
+            host: a.host,
+            rate_hz: a.rate_hz,
+            priority: a.priority,
+            cpu: a.cpu,
+        }
+    }
+
+    impl File {
+        pub fn into_si(self, v: &mut Validator<'_>, _file: &Path) -> KnowledgeBase {
+            let r = self.robot;
+            if r.id.is_empty()
+                || !r
+                    .id
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+            {
+                v.fail("robot.id", format!("`{}` must be non-empty ASCII letters, digits, `_` or `-` (it goes into service names)", r.id));
+            }
+            let a = self.agents;
+            let agents = super::Agents {
+                sa: agent(v, "sa", a.sa, false),
+                plmra: agent(v, "plmra", a.plmra, false),
+                plara: agent(v, "plara", a.plara, false),
+                olmra: agent(v, "olmra", a.olmra, true),
+                olara: agent(v, "olara", a.olara, true),
+                sim_plant: agent(v, "sim_plant", a.sim_plant, true),
+            };
+            let ids = [
+                agents.sa.id,
+                agents.plmra.id,
+                agents.plara.id,
+                agents.olmra.id,
+                agents.olara.id,
+                agents.sim_plant.id,
+            ];
+            for (i, id) in ids.iter().enumerate() {
+                if ids[..i].contains(id) {
+                    v.fail("agents", format!("agent id {id} is used twice"));
+                }
+            }
+
+            let c = self.can;
+            if c.interface.is_empty() || c.interface.len() > 15 {
+                v.fail(
+                    "can.interface",
+                    "must be 1 to 15 characters (a Linux interface name)",
+                );
+            }
+            if !(10_000..=1_000_000).contains(&c.bitrate) {
+                v.fail(
+                    "can.bitrate",
+                    format!(
+                        "{} bit/s is not a classic CAN bit rate (10k..1M)",
+                        c.bitrate
+                    ),
+                );
+            }
+            v.range("can.max_load", c.max_load, 0.01, 1.0);
+            let can = CanConfig {
+                interface: c.interface,
+                bitrate: c.bitrate,
+                max_load: c.max_load,
+            };
+
+            let b = self.base;
+            let base = BaseGeometry {
+                z_b: v.range("base.z_b_mm", b.z_b_mm, 0.0, 2000.0) * MM,
+                wheel_radius: v.positive("base.wheel_diameter_mm", b.wheel_diameter_mm, 2000.0)
+                    * MM
+                    / 2.0,
+                half_track: v.positive("base.half_track_mm", b.half_track_mm, 2000.0) * MM,
+                encoder_ticks_per_rev: b.encoder_ticks_per_rev,
+                outline_front: v.positive("base.outline_front_mm", b.outline_front_mm, 5000.0) * MM,
+                outline_rear: v.positive("base.outline_rear_mm", b.outline_rear_mm, 5000.0) * MM,
+                outline_half_width: v.positive(
+                    "base.outline_half_width_mm",
+                    b.outline_half_width_mm,
+                    5000.0,
+                ) * MM,
+                wheel_speed_max: v.positive(
+                    "base.wheel_speed_max_deg_s",
+                    b.wheel_speed_max_deg_s,
+                    36_000.0,
+                ) * DEG,
+                wheel_accel_max: v.positive(
+                    "base.wheel_accel_max_deg_s2",
+                    b.wheel_accel_max_deg_s2,
+                    360_000.0,
+                ) * DEG,
+            };
+            if b.encoder_ticks_per_rev == 0 {
+                v.fail("base.encoder_ticks_per_rev", "must be > 0");
+            }
+            if base.half_track > base.outline_half_width {
+                v.fail(
+                    "base.half_track_mm",
+                    "the wheels lie outside the outline (half_track_mm > outline_half_width_mm)",
+                );
+            }
+
+            let s = b.sonar;
+            let mut sensors = [SensorPose {
+                x: 0.0,
+                y: 0.0,
+                heading: 0.0,
+            }; SONAR_COUNT];
+            if s.sensors.len() != SONAR_COUNT {
+                v.fail(
+                    "base.sonar.sensors",
+                    format!(
+                        "{} sensors given, the belt has {SONAR_COUNT}",
+                        s.sensors.len()
+                    ),
+                );
+            }
+            for (i, p) in s.sensors.iter().take(SONAR_COUNT).enumerate() {
+                let key = format!("base.sonar.sensors[{i}]");
+                v.range(&key, p[0], -5000.0, 5000.0);
+                v.range(&key, p[1], -5000.0, 5000.0);
+                v.range(&key, p[2], -360.0, 360.0);
+                sensors[i] = SensorPose {
+                    x: p[0] * MM,
+                    y: p[1] * MM,
+                    heading: p[2] * DEG,
+                };
+            }
+            let sonar = SonarConfig {
+                range_min: v.range("base.sonar.range_min_mm", s.range_min_mm, 0.0, 1000.0) * MM,
+                range_max: v.positive("base.sonar.range_max_mm", s.range_max_mm, 65_000.0) * MM,
+                cone: v.positive("base.sonar.cone_deg", s.cone_deg, 180.0) * DEG,
+                rate_hz: v.positive("base.sonar.rate_hz", s.rate_hz, 1000.0),
+                sensors,
+            };
+            if sonar.range_min >= sonar.range_max {
+                v.fail("base.sonar.range_min_mm", "must be below range_max_mm");
+            }
+
+            let l = b.laser;
+            if l.beams < 2 || l.beams > crate::frames::LASER_MAX_BEAMS {
+                v.fail(
+                    "base.laser.beams",
+                    format!(
+                        "{} beams: must be 2..={}",
+                        l.beams,
+                        crate::frames::LASER_MAX_BEAMS
+                    ),
+                );
+            }
+            let laser = LaserConfig {
+                pose: SensorPose {
+                    x: v.range("base.laser.x_mm", l.x_mm, -5000.0, 5000.0) * MM,
+                    y: v.range("base.laser.y_mm", l.y_mm, -5000.0, 5000.0) * MM,
+                    heading: v.range("base.laser.heading_deg", l.heading_deg, -360.0, 360.0) * DEG,
+                },
+                beams: l.beams,
+                fov: v.positive("base.laser.fov_deg", l.fov_deg, 360.0) * DEG,
+                range_min: v.range("base.laser.range_min_mm", l.range_min_mm, 0.0, 1000.0) * MM,
+                range_max: v.positive("base.laser.range_max_mm", l.range_max_mm, 100_000.0) * MM,
+                rate_hz: v.positive("base.laser.rate_hz", l.rate_hz, 1000.0),
+            };
+            if laser.range_min >= laser.range_max {
+                v.fail("base.laser.range_min_mm", "must be below range_max_mm");
+            }
+
+            let arm_raw = self.arm;
+            let mut mdh = Vec::with_capacity(arm_raw.mdh.len());
+            let mut seen = [false; ARM_JOINTS];
+            for (i, row) in arm_raw.mdh.iter().enumerate() {
+                let key = format!("arm.mdh[{i}]");
+                v.range(&format!("{key}.alpha_deg"), row.alpha_deg, -360.0, 360.0);
+                v.range(&format!("{key}.d_mm"), row.d_mm, -5000.0, 5000.0);
+                v.range(&format!("{key}.a_mm"), row.a_mm, -5000.0, 5000.0);
+                let joint = match (row.joint, row.theta_deg) {
+                    (Some(j), _) if !(1..=ARM_JOINTS).contains(&j) => {
+                        v.fail(
+                            format!("{key}.joint"),
+                            format!("joint {j} is not 1..={ARM_JOINTS}"),
+                        );
+                        None
+                    }
+                    (Some(j), _) => {
+                        if seen[j - 1] {
+                            v.fail(format!("{key}.joint"), format!("joint {j} appears twice"));
+                        }
+                        seen[j - 1] = true;
+                        Some(j - 1)
+                    }
+                    (None, Some(_)) => None,
+                    (None, None) => {
+                        v.fail(
+                            &key,
+                            "a row needs `joint` (a joint row) or `theta_deg` (a fixed row)",
+                        );
+                        None
+                    }
+                };
+                let theta = row.theta_deg.unwrap_or(0.0);
+                v.range(&format!("{key}.theta_deg"), theta, -360.0, 360.0);
+                mdh.push(MdhRow {
+                    alpha: row.alpha_deg * DEG,
+                    d: row.d_mm * MM,
+                    a: row.a_mm * MM,
+                    theta: theta * DEG,
+                    joint,
+                });
+            }
+            if let Some(j) = seen.iter().position(|s| !s) {
+                v.fail("arm.mdh", format!("no row drives joint {}", j + 1));
+            }
+            let j = arm_raw.joints;
+            let conv = |v: &mut Validator<'_>,
+                        key: &str,
+                        xs: [f64; ARM_JOINTS],
+                        lo: f64,
+                        hi: f64,
+                        positive: bool| {
+                let mut out = [0.0; ARM_JOINTS];
+                for (k, x) in xs.iter().enumerate() {
+                    let key = format!("arm.joints.{key}[{k}]");
+                    if positive {
+                        v.positive(&key, *x, hi)
+                    } else {
+                        v.range(&key, *x, lo, hi)
+                    };
+                    out[k] = x * DEG;
+                }
+                out
+            };
+            let q_min = conv(v, "q_min_deg", j.q_min_deg, -180.0, 180.0, false);
+            let q_max = conv(v, "q_max_deg", j.q_max_deg, -180.0, 180.0, false);
+            for k in 0..ARM_JOINTS {
+                if q_min[k] >= q_max[k] {
+                    v.fail(
+                        format!("arm.joints.q_min_deg[{k}]"),
+                        format!("joint {}: q_min_deg must be below q_max_deg", k + 1),
+                    );
+                }
+            }
+            let arm = ArmConfig {
+                mount: [
+                    v.range("arm.mount_mm[0]", arm_raw.mount_mm[0], -5000.0, 5000.0) * MM,
+                    v.range("arm.mount_mm[1]", arm_raw.mount_mm[1], -5000.0, 5000.0) * MM,
+                    v.range("arm.mount_mm[2]", arm_raw.mount_mm[2], -5000.0, 5000.0) * MM,
+                ],
+                mdh,
+                q_min,
+                q_max,
+                v_max: conv(v, "v_max_deg_s", j.v_max_deg_s, 0.0, 3600.0, true),
+                a_max: conv(v, "a_max_deg_s2", j.a_max_deg_s2, 0.0, 36_000.0, true),
+                j_max: conv(v, "j_max_deg_s3", j.j_max_deg_s3, 0.0, 360_000.0, true),
+                gripper_mass: v.range("arm.gripper.mass_kg", arm_raw.gripper.mass_kg, 0.0, 50.0),
+                gripper_stroke_time: v.positive(
+                    "arm.gripper.stroke_time_ms",
+                    arm_raw.gripper.stroke_time_ms,
+                    60_000.0,
+                ) * 1e-3,
+            };
+
+            let sf = self.safety;
+            let safety = SafetyLimits {
+                command_watchdog: v.positive(
+                    "safety.command_watchdog_ms",
+                    sf.command_watchdog_ms,
+                    10_000.0,
+                ) * 1e-3,
+                command_max_age: v.positive(
+                    "safety.command_max_age_ms",
+                    sf.command_max_age_ms,
+                    10_000.0,
+                ) * 1e-3,
+                card_watchdog: v.positive("safety.card_watchdog_ms", sf.card_watchdog_ms, 10_000.0)
+                    * 1e-3,
+                proximity_stop: v.range(
+                    "safety.proximity_stop_mm",
+                    sf.proximity_stop_mm,
+                    0.0,
+                    5000.0,
+                ) * MM,
+                proximity_slow: v.range(
+                    "safety.proximity_slow_mm",
+                    sf.proximity_slow_mm,
+                    0.0,
+                    10_000.0,
+                ) * MM,
+            };
+            if safety.proximity_slow < safety.proximity_stop {
+                v.fail(
+                    "safety.proximity_slow_mm",
+                    "must not be below proximity_stop_mm",
+                );
+            }
+
+            let n = self.navigation;
+            let navigation = NavigationParams {
+                position_tolerance: v.positive(
+                    "navigation.position_tolerance_mm",
+                    n.position_tolerance_mm,
+                    1000.0,
+                ) * MM,
+                heading_tolerance: v.positive(
+                    "navigation.heading_tolerance_deg",
+                    n.heading_tolerance_deg,
+                    90.0,
+                ) * DEG,
+                v_max: v.positive("navigation.v_max_mm_s", n.v_max_mm_s, 5000.0) * MM,
+                omega_max: v.positive("navigation.omega_max_deg_s", n.omega_max_deg_s, 720.0) * DEG,
+                a_max: v.positive("navigation.a_max_mm_s2", n.a_max_mm_s2, 10_000.0) * MM,
+                alpha_max: v.positive("navigation.alpha_max_deg_s2", n.alpha_max_deg_s2, 3600.0)
+                    * DEG,
+                clearance: v.range("navigation.clearance_mm", n.clearance_mm, 0.0, 5000.0) * MM,
+                lookahead: v.positive("navigation.lookahead_mm", n.lookahead_mm, 50_000.0) * MM,
+            };
+            if navigation.v_max > base.wheel_speed_max * base.wheel_radius {
+                v.fail(
+                    "navigation.v_max_mm_s",
+                    "faster than the wheels can turn (wheel_speed_max × radius)",
+                );
+            }
+
+            KnowledgeBase {
+                source: v.file.to_owned(),
+                robot_id: r.id,
+                robot_name: r.name,
+                agents,
+                can,
+                base,
+                sonar,
+                laser,
+                arm,
+                safety,
+                navigation,
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> Result<KnowledgeBase, ConfigError> {
+        KnowledgeBase::parse(text, Path::new("test.toml"))
+    }
+
+    #[test]
+    fn embedded_file_loads_with_paper_values_in_si() {
+        let kb = KnowledgeBase::embedded();
+        assert_eq!(kb.robot_id, "robuter");
+        assert!((kb.base.z_b - 0.120).abs() < 1e-12);
+        assert!((kb.arm.mount[0] - 0.127).abs() < 1e-12);
+        assert_eq!(kb.arm.mount[1], 0.0);
+        assert!((kb.arm.mount[2] - 0.520).abs() < 1e-12);
+        assert_eq!(kb.arm.mdh.len(), 7);
+        assert_eq!(kb.arm.mdh[2].joint, None);
+        assert!((kb.arm.mdh[2].a - 0.402).abs() < 1e-12);
+        assert_eq!(kb.arm.mdh[3].joint, Some(2), "row 4 drives joint 3");
+        assert!((kb.arm.mdh[6].d - 0.220).abs() < 1e-12);
+        assert!((kb.arm.q_max[2] - 160f64.to_radians()).abs() < 1e-12);
+        assert!((kb.arm.q_min[0] + 95f64.to_radians()).abs() < 1e-12);
+        assert_eq!(kb.sonar.sensors.len(), 24);
+        assert_eq!(kb.base_rate_hz(), 200.0);
+        assert_eq!(kb.arm_rate_hz(), 500.0);
+    }
+
+    #[test]
+    fn unknown_key_names_file_and_key() {
+        let text = EMBEDDED_ROBUTER.replace("z_b_mm = 120", "z_b_mm = 120\nwheel_colour = 3");
+        let e = parse(&text).unwrap_err();
+        assert_eq!(e.key, "base.wheel_colour", "{e}");
+        assert!(e.reason.contains("unknown field"), "{e}");
+        assert!(
+            e.to_string()
+                .starts_with("test.toml: key `base.wheel_colour`"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn out_of_range_value_names_key_and_reason() {
+        let text =
+            EMBEDDED_ROBUTER.replace("command_watchdog_ms = 200", "command_watchdog_ms = -5");
+        let e = parse(&text).unwrap_err();
+        assert_eq!(e.key, "safety.command_watchdog_ms", "{e}");
+        let text = EMBEDDED_ROBUTER.replace("q_min_deg = [-95,", "q_min_deg = [100,");
+        let e = parse(&text).unwrap_err();
+        assert_eq!(e.key, "arm.joints.q_min_deg[0]", "{e}");
+        let text = EMBEDDED_ROBUTER.replace("priority = 80", "priority = 0");
+        assert_eq!(parse(&text).unwrap_err().key, "agents.olmra.priority");
+    }
+
+    #[test]
+    fn wrong_type_and_syntax_errors_are_clear() {
+        let text = EMBEDDED_ROBUTER.replace("bitrate = 1000000", "bitrate = \"fast\"");
+        let e = parse(&text).unwrap_err();
+        assert_eq!(e.key, "can.bitrate", "{e}");
+        let e = parse("[robot\nid = 1").unwrap_err();
+        assert!(e.key.is_empty() && e.reason.contains("line"), "{e}");
+        let e = parse("").unwrap_err();
+        assert!(e.reason.contains("missing field"), "{e}");
+    }
+
+    #[test]
+    fn wrong_sonar_count_and_missing_joint_are_refused() {
+        let text = EMBEDDED_ROBUTER.replace("  [700, -280, -30],\n", "");
+        assert_eq!(parse(&text).unwrap_err().key, "base.sonar.sensors");
+        let text = EMBEDDED_ROBUTER.replace("joint = 6", "theta_deg = 0");
+        assert_eq!(parse(&text).unwrap_err().key, "arm.mdh");
+    }
+}

@@ -1,0 +1,426 @@
+//! The frames every process exchanges over iceoryx2: fixed-size, `#[repr(C)]`, plain data.
+//!
+//! Each frame starts with a [`Header`] (`seq`, monotonic `stamp_ns`, sender id) and carries
+//! SI units only (m, rad, s, N, N·m). Each has a stable iceoryx2 type name so that other
+//! languages' bindings can open the service. Codes that select a behaviour (command kind,
+//! mode) are plain `u32`s, checked on receipt: a frame from shared memory is untrusted
+//! input, and an out-of-range enum discriminant would be undefined behaviour in Rust.
+//!
+//! The layout of every frame (field, type, unit) is tabulated in `docs/frames.md`; a test
+//! checks the sizes given there against `size_of`.
+
+use crate::can::CanFrame;
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Number of joints of the ULM manipulator.
+pub const ARM_JOINTS: usize = 6;
+/// Number of ultrasonic sensors in the sonar belt.
+pub const SONAR_COUNT: usize = 24;
+/// Capacity of a laser scan frame (beams); a scan uses `count` of them.
+pub const LASER_MAX_BEAMS: usize = 361;
+
+/// Who sent a frame: the agent ids of the architecture (paper §4) and the tools around it.
+pub mod agent {
+    /// Supervisory Agent (SA).
+    pub const SA: u32 = 1;
+    /// Piloting layer of the mobile base (PLMRA).
+    pub const PLMRA: u32 = 2;
+    /// Piloting layer of the manipulator (PLARA).
+    pub const PLARA: u32 = 3;
+    /// Operative layer of the mobile base (OLMRA).
+    pub const OLMRA: u32 = 4;
+    /// Operative layer of the manipulator (OLARA).
+    pub const OLARA: u32 = 5;
+    /// The simulated plant (MPC555 cards, sensors, physics).
+    pub const SIM_PLANT: u32 = 6;
+    /// The network gateway.
+    pub const GATEWAY: u32 = 7;
+    /// The `robot` launcher and shell commands (operator console).
+    pub const CONSOLE: u32 = 8;
+    /// A replay or test harness.
+    pub const HARNESS: u32 = 9;
+}
+
+/// Common first field of every frame.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("RobuterHeader")]
+pub struct Header {
+    /// Sequence number, incremented by the sender for each frame it sends on a service.
+    pub seq: u64,
+    /// `CLOCK_MONOTONIC` time at which the content was valid, in ns.
+    pub stamp_ns: u64,
+    /// Sender's agent id (see [`agent`]).
+    pub sender: u32,
+    /// Reserved, 0.
+    pub _reserved: u32,
+}
+
+impl Header {
+    /// A header for the given sender, sequence number and stamp.
+    pub const fn new(sender: u32, seq: u64, stamp_ns: u64) -> Self {
+        Self {
+            seq,
+            stamp_ns,
+            sender,
+            _reserved: 0,
+        }
+    }
+}
+
+/// Control mode of an operative layer (paper §3, DESIGN "Control modes").
+pub mod mode {
+    /// No motion requested; motors held at zero speed.
+    pub const IDLE: u32 = 0;
+    /// Continuous velocity commands from the operator (watchdog armed).
+    pub const DIRECT: u32 = 1;
+    /// Moving autonomously to a target.
+    pub const TARGET: u32 = 2;
+    /// Stopped by a safety rule or a stop command; needs a new command to move.
+    pub const STOPPED: u32 = 3;
+    /// Emergency stop latched; only an explicit reset leaves it.
+    pub const ESTOP: u32 = 4;
+}
+
+/// Bits of the `flags` field of the state frames.
+pub mod status {
+    /// The emergency stop is latched.
+    pub const ESTOP_LATCHED: u32 = 1 << 0;
+    /// The command watchdog fired (commands stopped arriving in direct mode).
+    pub const WATCHDOG: u32 = 1 << 1;
+    /// An obstacle closer than the stop distance holds the base.
+    pub const PROXIMITY_STOP: u32 = 1 << 2;
+    /// A card reported a fault or its own watchdog tripped.
+    pub const CARD_FAULT: u32 = 1 << 3;
+    /// No frame from a card within its expected period: sensor data is stale.
+    pub const CARD_SILENT: u32 = 1 << 4;
+    /// The current target has been reached.
+    pub const TARGET_REACHED: u32 = 1 << 5;
+    /// The navigation found no free direction towards the target.
+    pub const BLOCKED: u32 = 1 << 6;
+    /// A joint is at (or was clamped to) a joint limit.
+    pub const AT_LIMIT: u32 = 1 << 7;
+    /// The laser scan is missing or stale.
+    pub const LASER_STALE: u32 = 1 << 8;
+}
+
+/// Kinds of [`BaseCommand`].
+pub mod base_cmd {
+    /// Nothing (ignored, not counted as rejected).
+    pub const NONE: u32 = 0;
+    /// Direct mode: body velocity (`v`, `omega`).
+    pub const VELOCITY: u32 = 1;
+    /// Autonomous mode: drive to (`x`, `y`, `theta`) in the absolute frame.
+    pub const TARGET: u32 = 2;
+    /// Decelerate to a stop and hold.
+    pub const STOP: u32 = 3;
+    /// Latch the emergency stop.
+    pub const ESTOP: u32 = 4;
+    /// Release a latched emergency stop (the base stays stopped).
+    pub const RESET: u32 = 5;
+}
+
+/// Kinds of [`ArmCommand`].
+pub mod arm_cmd {
+    /// Nothing (ignored, not counted as rejected).
+    pub const NONE: u32 = 0;
+    /// Direct mode: joint velocities `qd`.
+    pub const VELOCITY: u32 = 1;
+    /// Autonomous mode: move to joint target `q` with per-joint velocities `v_max`.
+    pub const TARGET: u32 = 2;
+    /// Decelerate to a stop and hold.
+    pub const STOP: u32 = 3;
+    /// Latch the emergency stop.
+    pub const ESTOP: u32 = 4;
+    /// Release a latched emergency stop (the arm stays stopped).
+    pub const RESET: u32 = 5;
+    /// Open the gripper (joints untouched).
+    pub const GRIPPER_OPEN: u32 = 6;
+    /// Close the gripper (joints untouched).
+    pub const GRIPPER_CLOSE: u32 = 7;
+}
+
+/// States of the two-finger gripper.
+pub mod gripper {
+    /// Not yet reported by the card.
+    pub const UNKNOWN: u32 = 0;
+    /// Fully open.
+    pub const OPEN: u32 = 1;
+    /// Closed (on an object or empty).
+    pub const CLOSED: u32 = 2;
+    /// Moving between the two.
+    pub const MOVING: u32 = 3;
+}
+
+/// State of the mobile base, published by OLMRA every cycle.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("RobuterBaseState")]
+pub struct BaseState {
+    /// Common header.
+    pub header: Header,
+    /// Odometry pose X_B in the absolute frame R_A (m).
+    pub x: f64,
+    /// Odometry pose Y_B (m).
+    pub y: f64,
+    /// Odometry heading θ_B (rad, wrapped to (-π, π]).
+    pub theta: f64,
+    /// Forward speed of O_B (m/s).
+    pub v: f64,
+    /// Yaw rate (rad/s).
+    pub omega: f64,
+    /// Measured right wheel speed (rad/s).
+    pub wheel_right: f64,
+    /// Measured left wheel speed (rad/s).
+    pub wheel_left: f64,
+    /// Commanded right wheel speed sent this cycle (rad/s).
+    pub cmd_right: f64,
+    /// Commanded left wheel speed sent this cycle (rad/s).
+    pub cmd_left: f64,
+    /// Current target (m, m, rad), valid in mode TARGET.
+    pub target: [f64; 3],
+    /// Nearest obstacle seen by sonar or laser, from the base outline (m); +inf if none.
+    pub nearest_obstacle: f64,
+    /// Operating mode (see [`mode`]).
+    pub mode: u32,
+    /// Status bits (see [`status`]).
+    pub flags: u32,
+    /// Commands rejected since start (non-finite, out of range, stale, unknown kind).
+    pub rejected: u64,
+    /// `seq` of the last command accepted.
+    pub last_cmd_seq: u64,
+    /// Request id of the current target (0 if none).
+    pub request_id: u64,
+}
+
+/// A command to OLMRA.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("RobuterBaseCommand")]
+pub struct BaseCommand {
+    /// Common header; `stamp_ns` is checked for staleness.
+    pub header: Header,
+    /// What to do (see [`base_cmd`]).
+    pub kind: u32,
+    /// Reserved, 0.
+    pub _reserved: u32,
+    /// Forward speed for VELOCITY (m/s).
+    pub v: f64,
+    /// Yaw rate for VELOCITY (rad/s).
+    pub omega: f64,
+    /// Target (X, Y, θ) for TARGET (m, m, rad).
+    pub target: [f64; 3],
+    /// Speed limit for TARGET (m/s); 0 means the configured maximum.
+    pub max_speed: f64,
+    /// Request id, echoed in the state (0 if none).
+    pub request_id: u64,
+}
+
+/// State of the manipulator, published by OLARA every cycle.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("RobuterArmState")]
+pub struct ArmState {
+    /// Common header.
+    pub header: Header,
+    /// Measured joint positions q1..q6 (rad).
+    pub q: [f64; ARM_JOINTS],
+    /// Estimated joint velocities (rad/s).
+    pub qd: [f64; ARM_JOINTS],
+    /// Joint setpoints sent to the cards this cycle (rad).
+    pub q_cmd: [f64; ARM_JOINTS],
+    /// Setpoint velocities of the profile this cycle (rad/s).
+    pub qd_cmd: [f64; ARM_JOINTS],
+    /// Current joint target (rad), valid in mode TARGET.
+    pub q_target: [f64; ARM_JOINTS],
+    /// Effort sensor: force (N) Fx, Fy, Fz then torque (N·m) Tx, Ty, Tz, sensor frame.
+    pub wrench: [f64; 6],
+    /// Gripper state (see [`gripper`]).
+    pub gripper: u32,
+    /// Operating mode (see [`mode`]).
+    pub mode: u32,
+    /// Status bits (see [`status`]).
+    pub flags: u32,
+    /// Reserved, 0.
+    pub _reserved: u32,
+    /// Commands rejected since start.
+    pub rejected: u64,
+    /// `seq` of the last command accepted.
+    pub last_cmd_seq: u64,
+    /// Request id of the current target (0 if none).
+    pub request_id: u64,
+}
+
+/// A command to OLARA.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("RobuterArmCommand")]
+pub struct ArmCommand {
+    /// Common header; `stamp_ns` is checked for staleness.
+    pub header: Header,
+    /// What to do (see [`arm_cmd`]).
+    pub kind: u32,
+    /// Reserved, 0.
+    pub _reserved: u32,
+    /// Joint velocities for VELOCITY (rad/s).
+    pub qd: [f64; ARM_JOINTS],
+    /// Joint target Q1..Q6 for TARGET (rad).
+    pub q: [f64; ARM_JOINTS],
+    /// Per-joint velocities V1..V6 for TARGET (rad/s); 0 means the configured maximum.
+    pub v_max: [f64; ARM_JOINTS],
+    /// Request id, echoed in the state (0 if none).
+    pub request_id: u64,
+}
+
+/// One sweep of the front laser (stands in for the LMS serial link).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("RobuterLaserScan")]
+pub struct LaserScan {
+    /// Common header.
+    pub header: Header,
+    /// Angle of the first beam in the laser frame (rad, counter-clockwise from its x axis).
+    pub angle_min: f32,
+    /// Angle between two beams (rad).
+    pub angle_increment: f32,
+    /// Shortest valid range (m).
+    pub range_min: f32,
+    /// Longest valid range (m); a beam that hits nothing reads this value.
+    pub range_max: f32,
+    /// Number of beams used in `ranges`.
+    pub count: u32,
+    /// Reserved, 0.
+    pub _reserved: u32,
+    /// Measured ranges (m), `count` of them.
+    pub ranges: [f32; LASER_MAX_BEAMS],
+}
+
+impl Default for LaserScan {
+    fn default() -> Self {
+        Self {
+            header: Header::default(),
+            angle_min: 0.0,
+            angle_increment: 0.0,
+            range_min: 0.0,
+            range_max: 0.0,
+            count: 0,
+            _reserved: 0,
+            ranges: [0.0; LASER_MAX_BEAMS],
+        }
+    }
+}
+
+/// The 24 ultrasonic ranges of the sonar belt, as OLMRA decoded them from CAN.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("RobuterSonarRing")]
+pub struct SonarRing {
+    /// Common header.
+    pub header: Header,
+    /// Range of each sensor (m), in belt order; the belt's max range when nothing echoes.
+    pub ranges: [f32; SONAR_COUNT],
+}
+
+/// Health and loop statistics of an agent, published about once a second.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("RobuterAgentStatus")]
+pub struct AgentStatus {
+    /// Common header (`sender` is the agent).
+    pub header: Header,
+    /// Loop period (ns); 0 for agents without an RT loop.
+    pub period_ns: u64,
+    /// Cycles run since start.
+    pub cycles: u64,
+    /// Cycles that missed their deadline.
+    pub overruns: u64,
+    /// Wake-up latency (actual wake − deadline), min, p50, p99, p99.9, max (ns).
+    pub wakeup_ns: [u64; 5],
+    /// Compute time of the cycle body: p50, p99, max (ns).
+    pub compute_ns: [u64; 3],
+    /// Commands rejected since start.
+    pub rejected: u64,
+    /// CAN frames received and sent, and bus errors, since start.
+    pub can_rx: u64,
+    /// CAN frames sent since start.
+    pub can_tx: u64,
+    /// CAN frames dropped: unknown id, wrong length, send failures.
+    pub can_errors: u64,
+    /// Configured bus load of the CAN map at the configured rates (0..1).
+    pub bus_load: f64,
+    /// 1 when SCHED_FIFO, CPU pinning and mlockall were all granted.
+    pub realtime: u32,
+    /// Operating mode (see [`mode`]).
+    pub mode: u32,
+}
+
+/// One frame on the simulated CAN bus (iceoryx2 transport of [`CanFrame`]).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("RobuterSimCanFrame")]
+pub struct SimCanFrame {
+    /// Common header (`sender` is the node that put the frame on the bus).
+    pub header: Header,
+    /// Identifier (11 or 29 bits).
+    pub id: u32,
+    /// Valid payload bytes.
+    pub len: u8,
+    /// 1 for a 29-bit identifier.
+    pub extended: u8,
+    /// 1 for a remote frame.
+    pub rtr: u8,
+    /// Reserved, 0.
+    pub _reserved: u8,
+    /// Payload.
+    pub data: [u8; 8],
+}
+
+impl SimCanFrame {
+    /// Wraps a CAN frame for the simulated bus.
+    pub fn from_can(header: Header, f: &CanFrame) -> Self {
+        Self {
+            header,
+            id: f.id,
+            len: f.len,
+            extended: u8::from(f.extended),
+            rtr: u8::from(f.rtr),
+            _reserved: 0,
+            data: f.data,
+        }
+    }
+
+    /// The CAN frame carried.
+    pub fn to_can(&self) -> CanFrame {
+        CanFrame {
+            id: self.id,
+            len: self.len.min(8),
+            extended: self.extended != 0,
+            rtr: self.rtr != 0,
+            _reserved: 0,
+            data: self.data,
+        }
+    }
+}
+
+/// Ground truth of the simulated plant, for tests and the console (never used in control).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("RobuterPlantTruth")]
+pub struct PlantTruth {
+    /// Common header.
+    pub header: Header,
+    /// True base pose (m, m, rad) in the world.
+    pub base_pose: [f64; 3],
+    /// True joint positions (rad).
+    pub q: [f64; ARM_JOINTS],
+    /// Smallest distance between the base outline and any obstacle (m).
+    pub clearance: f64,
+    /// Number of plant steps in contact with an obstacle since start.
+    pub contacts: u64,
+    /// Bit k set when joint k+1 sits on a hard stop.
+    pub hard_stops: u32,
+    /// Gripper state (see [`gripper`]).
+    pub gripper: u32,
+    /// Plant time since start (ns).
+    pub sim_time_ns: u64,
+}

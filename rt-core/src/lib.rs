@@ -1,0 +1,15 @@
+//! rt-core: what every RobuTER/ULM process shares, and nothing that pulls in a network stack.
+//!
+//! Frame types and service names (iceoryx2), the periodic RT cycle and its timing
+//! statistics, the CAN map and bus abstraction, robot models (odometry), and the knowledge
+//! base (one TOML file per robot, validated and converted to SI on load).
+#![warn(missing_docs)]
+
+pub mod can;
+pub mod config;
+pub mod cycle;
+pub mod frames;
+pub mod kinematics;
+pub mod odometry;
+pub mod services;
+pub mod stats;

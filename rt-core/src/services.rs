@@ -1,0 +1,172 @@
+//! Every iceoryx2 service of the controller, named in one place, and typed ports on them.
+//!
+//! Names follow `robuter/<robot>/<part>/<topic>`; the robot id (from the knowledge base)
+//! keeps several robots, and parallel tests, apart. Each topic fixes its frame type and its
+//! queue settings, so every process opens the service with the same parameters.
+
+use crate::frames::{
+    AgentStatus, ArmCommand, ArmState, BaseCommand, BaseState, LaserScan, PlantTruth, SimCanFrame,
+    SonarRing,
+};
+use core::fmt::Debug;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use thiserror::Error;
+
+/// The iceoryx2 service flavour every process uses (inter-process, shared memory).
+pub type Ipc = ipc::Service;
+/// A publisher of frames of type `T`.
+pub type Pub<T> = Publisher<Ipc, T, ()>;
+/// A subscriber to frames of type `T`.
+pub type Sub<T> = Subscriber<Ipc, T, ()>;
+
+/// Why a node or a port could not be opened.
+#[derive(Debug, Error)]
+#[error("{what} `{service}`: {reason}")]
+pub struct ServiceError {
+    /// What was being opened (node, service, publisher, subscriber).
+    pub what: &'static str,
+    /// The service or node name.
+    pub service: String,
+    /// iceoryx2's explanation.
+    pub reason: String,
+}
+
+fn err(what: &'static str, service: &str, reason: impl Debug) -> ServiceError {
+    ServiceError {
+        what,
+        service: service.to_owned(),
+        reason: format!("{reason:?}"),
+    }
+}
+
+/// A pub-sub topic: its path under the robot, frame type and queue settings.
+pub trait Topic {
+    /// The frame carried.
+    type Frame: Debug + ZeroCopySend + Copy + 'static;
+    /// Path below `robuter/<robot>/`.
+    const PATH: &'static str;
+    /// Samples a late subscriber receives on connect.
+    const HISTORY: usize = 1;
+    /// Samples a subscriber buffers before the oldest is overwritten.
+    const BUFFER: usize = 4;
+    /// Publishers allowed at once.
+    const PUBLISHERS: usize = 4;
+    /// Subscribers allowed at once.
+    const SUBSCRIBERS: usize = 16;
+}
+
+macro_rules! topic {
+    ($(#[$doc:meta])* $name:ident, $frame:ty, $path:literal $(, $k:ident = $v:expr)*) => {
+        $(#[$doc])*
+        pub struct $name;
+        impl Topic for $name {
+            type Frame = $frame;
+            const PATH: &'static str = $path;
+            $(const $k: usize = $v;)*
+        }
+    };
+}
+
+topic!(/// OLMRA → all: base state, every cycle.
+    BaseStateTopic, BaseState, "base/state");
+topic!(/// Piloting, console → OLMRA: base commands (newest wins).
+    BaseCommandTopic, BaseCommand, "base/command", HISTORY = 0, BUFFER = 8);
+topic!(/// OLARA → all: arm state, every cycle.
+    ArmStateTopic, ArmState, "arm/state");
+topic!(/// Piloting, console → OLARA: arm commands (newest wins).
+    ArmCommandTopic, ArmCommand, "arm/command", HISTORY = 0, BUFFER = 8);
+topic!(/// Laser (sim plant or LMS driver) → OLMRA and piloting: front laser scans.
+    LaserTopic, LaserScan, "base/laser");
+topic!(/// OLMRA → piloting: sonar ring decoded from CAN.
+    SonarTopic, SonarRing, "base/sonar");
+topic!(/// OLMRA → all: health and loop statistics, about 1 Hz.
+    BaseStatusTopic, AgentStatus, "base/status");
+topic!(/// OLARA → all: health and loop statistics, about 1 Hz.
+    ArmStatusTopic, AgentStatus, "arm/status");
+topic!(/// Sim plant → tests and console: ground truth.
+    PlantTruthTopic, PlantTruth, "plant/truth");
+topic!(/// The simulated CAN bus `can0`: every node publishes and subscribes (a broadcast bus).
+    SimCanTopic, SimCanFrame, "can/can0", HISTORY = 0, BUFFER = 512, PUBLISHERS = 8, SUBSCRIBERS = 8);
+
+/// The full service name of a topic for a robot: `robuter/<robot>/<path>`.
+pub fn service_name<T: Topic>(robot: &str) -> String {
+    format!("robuter/{robot}/{}", T::PATH)
+}
+
+/// Sets iceoryx2's own logging to warnings only (it is chatty at start).
+pub fn quiet_iceoryx2() {
+    set_log_level_from_env_or(LogLevel::Warn);
+}
+
+/// Creates an iceoryx2 node; dead nodes of earlier runs are cleaned up on the way.
+pub fn node(name: &str) -> Result<Node<Ipc>, ServiceError> {
+    let node_name: NodeName = name.try_into().map_err(|e| err("node", name, e))?;
+    let node = NodeBuilder::new()
+        .name(&node_name)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<Ipc>()
+        .map_err(|e| err("node", name, e))?;
+    let _ = node.try_cleanup_dead_nodes();
+    Ok(node)
+}
+
+fn open_service<T: Topic>(
+    node: &Node<Ipc>,
+    robot: &str,
+) -> Result<
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T::Frame, ()>,
+    ServiceError,
+> {
+    let name = service_name::<T>(robot);
+    let sname: ServiceName = name
+        .as_str()
+        .try_into()
+        .map_err(|e| err("service", &name, e))?;
+    node.service_builder(&sname)
+        .publish_subscribe::<T::Frame>()
+        .history_size(T::HISTORY)
+        .subscriber_max_buffer_size(T::BUFFER.max(T::HISTORY))
+        .max_publishers(T::PUBLISHERS)
+        .max_subscribers(T::SUBSCRIBERS)
+        .open_or_create()
+        .map_err(|e| err("service", &name, e))
+}
+
+/// Opens (or creates) the topic's service and a publisher on it.
+pub fn publisher<T: Topic>(node: &Node<Ipc>, robot: &str) -> Result<Pub<T::Frame>, ServiceError> {
+    let svc = open_service::<T>(node, robot)?;
+    svc.publisher_builder()
+        .create()
+        .map_err(|e| err("publisher", &service_name::<T>(robot), e))
+}
+
+/// Opens (or creates) the topic's service and a subscriber on it.
+pub fn subscriber<T: Topic>(node: &Node<Ipc>, robot: &str) -> Result<Sub<T::Frame>, ServiceError> {
+    let svc = open_service::<T>(node, robot)?;
+    svc.subscriber_builder()
+        .create()
+        .map_err(|e| err("subscriber", &service_name::<T>(robot), e))
+}
+
+/// Publishes one frame by copying it into a loaned sample; failures are returned, not logged.
+pub fn publish<T: Debug + ZeroCopySend + Copy + 'static>(
+    publisher: &Pub<T>,
+    frame: T,
+) -> Result<(), iceoryx2::port::LoanError> {
+    let sample = publisher.loan_uninit()?;
+    let sample = sample.write_payload(frame);
+    // A send error only means no subscriber took it; the RT loop never waits for one.
+    let _ = sample.send();
+    Ok(())
+}
+
+/// Takes the newest frame waiting on a subscriber (older ones are dropped), if any.
+pub fn take_newest<T: Debug + ZeroCopySend + Copy + 'static>(subscriber: &Sub<T>) -> Option<T> {
+    let mut newest = None;
+    while let Ok(Some(sample)) = subscriber.receive() {
+        newest = Some(*sample.payload());
+    }
+    newest
+}
