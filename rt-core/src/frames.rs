@@ -348,7 +348,7 @@ pub struct AgentStatus {
     pub can_errors: u64,
     /// Configured bus load of the CAN map at the configured rates (0..1).
     pub bus_load: f64,
-    /// 1 when SCHED_FIFO, CPU pinning and mlockall were all granted.
+    /// 1 when SCHED_FIFO and mlockall were both granted.
     pub realtime: u32,
     /// Operating mode (see [`mode`]).
     pub mode: u32,
