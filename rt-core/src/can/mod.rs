@@ -67,13 +67,24 @@ impl CanFrame {
         if id > max || usize::from(dlc) > CAN_MAX_DLEN {
             return None;
         }
-        Some(Self { id, len: dlc, extended, rtr: true, _reserved: 0, data: [0; CAN_MAX_DLEN] })
+        Some(Self {
+            id,
+            len: dlc,
+            extended,
+            rtr: true,
+            _reserved: 0,
+            data: [0; CAN_MAX_DLEN],
+        })
     }
 
     /// Checks what every bus requires before sending: `len` at most 8 and the id within 11
     /// (standard) or 29 (extended) bits; otherwise [`CanBusError::Malformed`].
     pub fn validate(&self) -> Result<(), CanBusError> {
-        let max = if self.extended { CAN_EFF_MAX } else { CAN_SFF_MAX };
+        let max = if self.extended {
+            CAN_EFF_MAX
+        } else {
+            CAN_SFF_MAX
+        };
         if usize::from(self.len) > CAN_MAX_DLEN || self.id > max {
             return Err(CanBusError::Malformed);
         }
