@@ -543,6 +543,8 @@ pub fn run_cycle(
 
     let mut cycles = 0u64;
     let mut overruns = 0u64;
+    // Small allocations of the body come from this thread's pool from here on.
+    let realtime = crate::rt_alloc::enter_realtime();
     let mut deadline = now_ns() + period;
     while cycles < max_cycles && !stop.load(Ordering::Acquire) {
         sleep_until(deadline);
@@ -563,6 +565,7 @@ pub fn run_cycle(
             deadline += missed * period;
         }
     }
+    drop(realtime);
     RunReport {
         grant: None,
         cycles,

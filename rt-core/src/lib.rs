@@ -11,5 +11,6 @@ pub mod cycle;
 pub mod frames;
 pub mod kinematics;
 pub mod odometry;
+pub mod rt_alloc;
 pub mod services;
 pub mod stats;

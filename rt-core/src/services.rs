@@ -95,13 +95,16 @@ pub fn service_name<T: Topic>(robot: &str) -> String {
     format!("robuter/{robot}/{}", T::PATH)
 }
 
-/// Sets iceoryx2's own logging to warnings only (it is chatty at start).
+/// Sets iceoryx2's own logging to errors only, unless `IOX2_LOG_LEVEL` says otherwise (it
+/// warns at every start that no config file was loaded, which is how we run it).
 pub fn quiet_iceoryx2() {
-    set_log_level_from_env_or(LogLevel::Warn);
+    set_log_level_from_env_or(LogLevel::Error);
 }
 
 /// Creates an iceoryx2 node; dead nodes of earlier runs are cleaned up on the way.
 pub fn node(name: &str) -> Result<Node<Ipc>, ServiceError> {
+    static QUIET: std::sync::Once = std::sync::Once::new();
+    QUIET.call_once(quiet_iceoryx2);
     let node_name: NodeName = name.try_into().map_err(|e| err("node", name, e))?;
     let node = NodeBuilder::new()
         .name(&node_name)

@@ -1,0 +1,156 @@
+//! Real-time mode (`sim-plant run`): the plant in its own periodic loop on the iceoryx2
+//! simulated CAN bus, publishing the laser scans and the ground truth.
+//!
+//! The loop runs at `agents.sim_plant.rate_hz` (1 kHz) with `rt_core::cycle` (absolute
+//! deadlines; priority and CPU from the knowledge base, refused rights announced and
+//! ignored). Each cycle steps the plant by the real time elapsed since the previous one, so
+//! plant time follows `CLOCK_MONOTONIC`; frame stamps are `CLOCK_MONOTONIC`. The laser
+//! scan goes out on `LaserTopic` at the laser's rate and the truth on `PlantTruthTopic` at
+//! [`TRUTH_RATE_HZ`]. The loop stops when the stop flag is set (Ctrl-C, SIGTERM).
+
+use crate::plant::{Plant, PlantOptions};
+use crate::world::World;
+use rt_core::can::sim::SimCanBus;
+use rt_core::config::KnowledgeBase;
+use rt_core::cycle::{RtSettings, RunReport, spawn_rt};
+use rt_core::frames::agent;
+use rt_core::frames::{LaserScan, PlantTruth};
+use rt_core::services::{self, LaserTopic, PlantTruthTopic, Pub, ServiceError};
+use rt_core::stats::CycleStats;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+use thiserror::Error;
+
+/// Rate of the ground-truth publication (Hz).
+pub const TRUTH_RATE_HZ: f64 = 50.0;
+/// Longest step the loop gives the plant after a stall (ns): a longer gap is cut to this.
+pub const MAX_STEP_NS: u64 = 50_000_000;
+
+/// Why the real-time plant could not run.
+#[derive(Debug, Error)]
+pub enum RunError {
+    /// An iceoryx2 node, service or port could not be opened.
+    #[error(transparent)]
+    Service(#[from] ServiceError),
+    /// The loop thread could not be started.
+    #[error("cannot start the plant loop: {0}")]
+    Spawn(std::io::Error),
+    /// The loop thread panicked.
+    #[error("the plant loop panicked")]
+    Panicked,
+}
+
+/// What `run` needs besides the knowledge base and the world.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunConfig {
+    /// Robot id of the service names (defaults to the knowledge base's).
+    pub robot: String,
+    /// Seed of the plant's noise.
+    pub seed: u64,
+    /// Plant tuning.
+    pub options: PlantOptions,
+    /// Stop after this many cycles (tests); `None` runs until the stop flag.
+    pub max_cycles: Option<u64>,
+    /// Ask for SCHED_FIFO, pinning and locked memory (as the knowledge base says).
+    pub realtime: bool,
+}
+
+impl RunConfig {
+    /// Defaults for `kb`: its robot id, seed 0, default options, no cycle limit, realtime.
+    pub fn new(kb: &KnowledgeBase) -> Self {
+        Self {
+            robot: kb.robot_id.clone(),
+            seed: 0,
+            options: PlantOptions::default(),
+            max_cycles: None,
+            realtime: true,
+        }
+    }
+}
+
+/// The loop body: the plant and its ports.
+struct Body {
+    plant: Plant,
+    bus: SimCanBus,
+    laser: Pub<LaserScan>,
+    truth: Pub<PlantTruth>,
+    last_ns: Option<u64>,
+    truth_period_ns: u64,
+    next_truth_ns: u64,
+    publish_errors: u64,
+    // The node must outlive its ports: dropped last.
+    _node: iceoryx2::node::Node<services::Ipc>,
+}
+
+impl rt_core::cycle::CycleBody for Body {
+    fn step(&mut self, now_ns: u64) {
+        let dt = match self.last_ns {
+            None => {
+                self.plant.set_clock_origin(now_ns);
+                0
+            }
+            Some(t) => now_ns.saturating_sub(t).min(MAX_STEP_NS),
+        };
+        self.last_ns = Some(now_ns);
+        let ev = self.plant.step(dt, &mut self.bus);
+        if ev.new_scan && services::publish(&self.laser, *self.plant.scan()).is_err() {
+            self.publish_errors += 1;
+        }
+        if now_ns >= self.next_truth_ns {
+            self.next_truth_ns = now_ns + self.truth_period_ns;
+            if services::publish(&self.truth, self.plant.truth()).is_err() {
+                self.publish_errors += 1;
+            }
+        }
+    }
+}
+
+/// Runs the plant in real time on the sim bus of `cfg.robot` until `stop` is set (or
+/// `cfg.max_cycles` ran). Returns the loop's report (cycles, overruns, realtime grant).
+pub fn run(
+    kb: &KnowledgeBase,
+    world: &World,
+    cfg: &RunConfig,
+    stop: Arc<AtomicBool>,
+) -> Result<RunReport, RunError> {
+    let a = &kb.agents.sim_plant;
+    let period_ns = a.period_ns();
+    let mut settings = if cfg.realtime {
+        RtSettings::new(period_ns)
+    } else {
+        RtSettings::best_effort(period_ns)
+    };
+    if cfg.realtime {
+        settings.priority = a.priority;
+        settings.cpu = a.cpu;
+    }
+    settings.max_cycles = cfg.max_cycles;
+    let stats = Arc::new(CycleStats::new());
+    let (kb, world, cfg) = (kb.clone(), world.clone(), cfg.clone());
+    let handle = spawn_rt(
+        "sim-plant",
+        settings,
+        stats,
+        stop,
+        move || -> Result<Body, RunError> {
+            services::quiet_iceoryx2();
+            let node = services::node(&format!("sim-plant-{}", cfg.robot))?;
+            let bus = SimCanBus::open(&node, &cfg.robot, agent::SIM_PLANT)?;
+            let laser = services::publisher::<LaserTopic>(&node, &cfg.robot)?;
+            let truth = services::publisher::<PlantTruthTopic>(&node, &cfg.robot)?;
+            Ok(Body {
+                plant: Plant::with_options(&kb, &world, cfg.seed, cfg.options.clone()),
+                bus,
+                laser,
+                truth,
+                last_ns: None,
+                truth_period_ns: (1e9 / TRUTH_RATE_HZ) as u64,
+                next_truth_ns: 0,
+                publish_errors: 0,
+                _node: node,
+            })
+        },
+    )
+    .map_err(RunError::Spawn)?;
+    handle.join().map_err(|_| RunError::Panicked)?
+}

@@ -1,0 +1,372 @@
+//! The operator console's shell commands: send a target or a stop to the operative layers
+//! over iceoryx2 and follow the published state until the target is reached.
+//!
+//! This is the paper's Human/Robot interface (§6.6) reduced to a command line: the base
+//! panel takes Target(X, Y, θ), the arm panel joint targets Q1..Q6, plus stop, emergency
+//! stop, reset and the gripper.
+
+use anyhow::{Context, Result, bail};
+use rt_core::cycle::now_ns;
+use rt_core::frames::{
+    AgentStatus, ArmCommand, ArmState, BaseCommand, BaseState, Header, PlantTruth, agent, arm_cmd,
+    base_cmd, mode, status,
+};
+use rt_core::odometry::Pose2;
+use rt_core::services::{
+    self, ArmCommandTopic, ArmStateTopic, ArmStatusTopic, BaseCommandTopic, BaseStateTopic,
+    BaseStatusTopic, Ipc, PlantTruthTopic, Pub, Sub,
+};
+use std::time::{Duration, Instant};
+
+/// How a followed request ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outcome {
+    /// The operative layer reports the target reached.
+    Reached,
+    /// The operative layer stopped (safety rule, blocked path, estop) before reaching it.
+    Stopped,
+    /// The timeout passed first.
+    Timeout,
+}
+
+/// Ports of the console on one robot's services.
+pub struct Console {
+    _node: iceoryx2::node::Node<Ipc>,
+    base_cmd: Pub<BaseCommand>,
+    arm_cmd: Pub<ArmCommand>,
+    base_state: Sub<BaseState>,
+    arm_state: Sub<ArmState>,
+    base_status: Sub<AgentStatus>,
+    arm_status: Sub<AgentStatus>,
+    truth: Sub<PlantTruth>,
+    seq: u64,
+    /// Newest base state seen.
+    pub last_base: Option<BaseState>,
+    /// Newest arm state seen.
+    pub last_arm: Option<ArmState>,
+    /// Newest OLMRA status seen.
+    pub last_base_status: Option<AgentStatus>,
+    /// Newest OLARA status seen.
+    pub last_arm_status: Option<AgentStatus>,
+    /// Newest plant ground truth seen (simulation only).
+    pub last_truth: Option<PlantTruth>,
+}
+
+impl Console {
+    /// Opens the console's ports on `robot`'s services.
+    pub fn open(robot: &str) -> Result<Self> {
+        let node = services::node(&format!("console-{}", std::process::id()))?;
+        Ok(Self {
+            base_cmd: services::publisher::<BaseCommandTopic>(&node, robot)?,
+            arm_cmd: services::publisher::<ArmCommandTopic>(&node, robot)?,
+            base_state: services::subscriber::<BaseStateTopic>(&node, robot)?,
+            arm_state: services::subscriber::<ArmStateTopic>(&node, robot)?,
+            base_status: services::subscriber::<BaseStatusTopic>(&node, robot)?,
+            arm_status: services::subscriber::<ArmStatusTopic>(&node, robot)?,
+            truth: services::subscriber::<PlantTruthTopic>(&node, robot)?,
+            _node: node,
+            seq: 0,
+            last_base: None,
+            last_arm: None,
+            last_base_status: None,
+            last_arm_status: None,
+            last_truth: None,
+        })
+    }
+
+    /// Takes the newest of every subscribed frame.
+    pub fn poll(&mut self) {
+        if let Some(s) = services::take_newest(&self.base_state) {
+            self.last_base = Some(s);
+        }
+        if let Some(s) = services::take_newest(&self.arm_state) {
+            self.last_arm = Some(s);
+        }
+        if let Some(s) = services::take_newest(&self.base_status) {
+            self.last_base_status = Some(s);
+        }
+        if let Some(s) = services::take_newest(&self.arm_status) {
+            self.last_arm_status = Some(s);
+        }
+        if let Some(s) = services::take_newest(&self.truth) {
+            self.last_truth = Some(s);
+        }
+    }
+
+    fn header(&mut self) -> Header {
+        self.seq += 1;
+        Header::new(agent::CONSOLE, self.seq, now_ns())
+    }
+
+    /// A request id unique enough for one robot: process id and time.
+    fn request_id(&self) -> u64 {
+        (u64::from(std::process::id()) << 40) ^ (now_ns() & ((1 << 40) - 1)) ^ self.seq
+    }
+
+    /// Sends one base command of `kind` (other fields zero).
+    pub fn send_base(&mut self, kind: u32) -> Result<()> {
+        let cmd = BaseCommand {
+            header: self.header(),
+            kind,
+            ..Default::default()
+        };
+        services::publish(&self.base_cmd, cmd).context("publishing a base command")
+    }
+
+    /// Sends one arm command of `kind` (other fields zero).
+    pub fn send_arm(&mut self, kind: u32) -> Result<()> {
+        let cmd = ArmCommand {
+            header: self.header(),
+            kind,
+            ..Default::default()
+        };
+        services::publish(&self.arm_cmd, cmd).context("publishing an arm command")
+    }
+
+    /// Sends a base velocity command (direct mode).
+    pub fn send_base_velocity(&mut self, v: f64, omega: f64) -> Result<()> {
+        let cmd = BaseCommand {
+            header: self.header(),
+            kind: base_cmd::VELOCITY,
+            v,
+            omega,
+            ..Default::default()
+        };
+        services::publish(&self.base_cmd, cmd).context("publishing a base command")
+    }
+
+    /// Sends joint velocities (direct mode).
+    pub fn send_arm_velocity(&mut self, qd: [f64; 6]) -> Result<()> {
+        let cmd = ArmCommand {
+            header: self.header(),
+            kind: arm_cmd::VELOCITY,
+            qd,
+            ..Default::default()
+        };
+        services::publish(&self.arm_cmd, cmd).context("publishing an arm command")
+    }
+
+    /// Waits until OLMRA (`base`) or OLARA publishes state, or the timeout passes.
+    pub fn wait_for_state(&mut self, base: bool, timeout: Duration) -> Result<()> {
+        let start = Instant::now();
+        loop {
+            self.poll();
+            let seen = if base {
+                self.last_base.is_some()
+            } else {
+                self.last_arm.is_some()
+            };
+            if seen {
+                return Ok(());
+            }
+            if start.elapsed() > timeout {
+                bail!(
+                    "no {} state within {:?}: is `{}` running for this robot?",
+                    if base { "base" } else { "arm" },
+                    timeout,
+                    if base {
+                        "operative base"
+                    } else {
+                        "operative arm"
+                    }
+                );
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    /// Drives the base to `target` and follows it; `progress` is called about every 0.5 s.
+    pub fn drive(
+        &mut self,
+        target: Pose2,
+        timeout: Duration,
+        mut progress: impl FnMut(&BaseState),
+    ) -> Result<Outcome> {
+        self.wait_for_state(true, Duration::from_secs(5))?;
+        let request_id = self.request_id();
+        let start = Instant::now();
+        let mut last_print = Instant::now();
+        let mut last_send: Option<Instant> = None;
+        loop {
+            self.poll();
+            let st = self.last_base.expect("waited for state");
+            let ours = st.request_id == request_id;
+            // Re-send until the layer echoes our request (a command can be lost while a
+            // subscriber connects).
+            if !ours && last_send.is_none_or(|t| t.elapsed() > Duration::from_millis(100)) {
+                let cmd = BaseCommand {
+                    header: self.header(),
+                    kind: base_cmd::TARGET,
+                    target: [target.x, target.y, target.theta],
+                    request_id,
+                    ..Default::default()
+                };
+                services::publish(&self.base_cmd, cmd)?;
+                last_send = Some(Instant::now());
+            }
+            if last_print.elapsed() > Duration::from_millis(500) {
+                progress(&st);
+                last_print = Instant::now();
+            }
+            if ours && st.flags & status::TARGET_REACHED != 0 {
+                progress(&st);
+                return Ok(Outcome::Reached);
+            }
+            if ours && (st.mode == mode::STOPPED || st.mode == mode::ESTOP) {
+                progress(&st);
+                return Ok(Outcome::Stopped);
+            }
+            if start.elapsed() > timeout {
+                return Ok(Outcome::Timeout);
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    /// Moves the arm to joint target `q` (rad) with velocities `v_max` (0 = configured).
+    pub fn arm(
+        &mut self,
+        q: [f64; 6],
+        v_max: [f64; 6],
+        timeout: Duration,
+        mut progress: impl FnMut(&ArmState),
+    ) -> Result<Outcome> {
+        self.wait_for_state(false, Duration::from_secs(5))?;
+        let request_id = self.request_id();
+        let start = Instant::now();
+        let mut last_print = Instant::now();
+        let mut last_send: Option<Instant> = None;
+        loop {
+            self.poll();
+            let st = self.last_arm.expect("waited for state");
+            let ours = st.request_id == request_id;
+            if !ours && last_send.is_none_or(|t| t.elapsed() > Duration::from_millis(100)) {
+                let cmd = ArmCommand {
+                    header: self.header(),
+                    kind: arm_cmd::TARGET,
+                    q,
+                    v_max,
+                    request_id,
+                    ..Default::default()
+                };
+                services::publish(&self.arm_cmd, cmd)?;
+                last_send = Some(Instant::now());
+            }
+            if last_print.elapsed() > Duration::from_millis(500) {
+                progress(&st);
+                last_print = Instant::now();
+            }
+            if ours && st.flags & status::TARGET_REACHED != 0 {
+                progress(&st);
+                return Ok(Outcome::Reached);
+            }
+            if ours && (st.mode == mode::STOPPED || st.mode == mode::ESTOP) {
+                progress(&st);
+                return Ok(Outcome::Stopped);
+            }
+            if start.elapsed() > timeout {
+                return Ok(Outcome::Timeout);
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+}
+
+/// Names of the modes, as the console prints them.
+pub fn mode_name(m: u32) -> &'static str {
+    match m {
+        mode::IDLE => "idle",
+        mode::DIRECT => "direct",
+        mode::TARGET => "target",
+        mode::STOPPED => "stopped",
+        mode::ESTOP => "ESTOP",
+        _ => "?",
+    }
+}
+
+/// Names of the set status bits, comma-separated.
+pub fn flag_names(flags: u32) -> String {
+    const NAMES: [(u32, &str); 9] = [
+        (status::ESTOP_LATCHED, "estop"),
+        (status::WATCHDOG, "watchdog"),
+        (status::PROXIMITY_STOP, "proximity"),
+        (status::CARD_FAULT, "card-fault"),
+        (status::CARD_SILENT, "card-silent"),
+        (status::TARGET_REACHED, "reached"),
+        (status::BLOCKED, "blocked"),
+        (status::AT_LIMIT, "at-limit"),
+        (status::LASER_STALE, "laser-stale"),
+    ];
+    let v: Vec<&str> = NAMES
+        .iter()
+        .filter(|(b, _)| flags & b != 0)
+        .map(|(_, n)| *n)
+        .collect();
+    if v.is_empty() {
+        "-".into()
+    } else {
+        v.join(",")
+    }
+}
+
+/// One line about the base.
+pub fn base_line(s: &BaseState) -> String {
+    format!(
+        "base  x {:+.3} m  y {:+.3} m  θ {:+7.2}°  v {:+.2} m/s  ω {:+6.1}°/s  obstacle {:.2} m  {} [{}] rejected {}",
+        s.x,
+        s.y,
+        s.theta.to_degrees(),
+        s.v,
+        s.omega.to_degrees(),
+        s.nearest_obstacle.min(99.0),
+        mode_name(s.mode),
+        flag_names(s.flags),
+        s.rejected
+    )
+}
+
+/// One line about the arm (joint angles in degrees).
+pub fn arm_line(s: &ArmState) -> String {
+    let q: Vec<String> =
+        s.q.iter()
+            .map(|q| format!("{:+7.2}", q.to_degrees()))
+            .collect();
+    format!(
+        "arm   q [{}]°  gripper {}  {} [{}] rejected {}",
+        q.join(" "),
+        match s.gripper {
+            1 => "open",
+            2 => "closed",
+            3 => "moving",
+            _ => "?",
+        },
+        mode_name(s.mode),
+        flag_names(s.flags),
+        s.rejected
+    )
+}
+
+/// One line of loop statistics of an operative layer (µs).
+pub fn status_line(name: &str, s: &AgentStatus) -> String {
+    let us = |ns: u64| ns as f64 / 1000.0;
+    format!(
+        "{name:5} {:.0} Hz  cycles {}  overruns {}  wake p50 {:.1} p99 {:.1} max {:.1} µs  compute p50 {:.1} max {:.1} µs  CAN rx {} tx {} err {}  bus {:.1}%  {}",
+        if s.period_ns > 0 {
+            1e9 / s.period_ns as f64
+        } else {
+            0.0
+        },
+        s.cycles,
+        s.overruns,
+        us(s.wakeup_ns[1]),
+        us(s.wakeup_ns[2]),
+        us(s.wakeup_ns[4]),
+        us(s.compute_ns[0]),
+        us(s.compute_ns[2]),
+        s.can_rx,
+        s.can_tx,
+        s.can_errors,
+        s.bus_load * 100.0,
+        if s.realtime != 0 { "RT" } else { "not RT" }
+    )
+}

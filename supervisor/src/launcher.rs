@@ -1,0 +1,431 @@
+//! The `robot` launcher: one command to bring the simulated robot up, and the shell
+//! commands of the operator console.
+//!
+//! `robot sim` starts the sim plant and both operative layers as separate processes (the
+//! same program re-executed in each role, so a fresh clone needs one build), shows live
+//! status, runs the demo and stops everything on Ctrl-C. Children get SIGTERM if the
+//! launcher dies (`PR_SET_PDEATHSIG`), and iceoryx2 cleans up after any SIGKILLed process
+//! when the next one starts, so a restart never needs manual clean-up.
+
+use crate::console::{self, Console, Outcome};
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+use rt_core::config::KnowledgeBase;
+use rt_core::frames::{arm_cmd, base_cmd};
+use rt_core::odometry::Pose2;
+use std::ffi::OsString;
+use std::os::unix::process::CommandExt;
+use std::path::PathBuf;
+use std::process::{Child, Command};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// The `robot` command line.
+#[derive(Parser, Debug)]
+#[command(
+    name = "robot",
+    about = "RobuTER/ULM controller: launcher and operator console"
+)]
+pub struct Cli {
+    /// Knowledge base (TOML); the embedded config/robuter.toml when omitted.
+    #[arg(long, global = true)]
+    pub config: Option<PathBuf>,
+    /// Robot id in the service names (default: the knowledge base's robot.id).
+    #[arg(long, global = true)]
+    pub robot: Option<String>,
+    /// What to do.
+    #[command(subcommand)]
+    pub command: Cmd,
+}
+
+/// Subcommands of `robot`.
+#[derive(Subcommand, Debug)]
+pub enum Cmd {
+    /// Start the sim plant and both operative layers, run the demo, show live status.
+    Sim {
+        /// World: a shipped name (open_floor, corridor_box, cluttered_room) or a TOML file.
+        #[arg(long, default_value = "corridor_box")]
+        world: String,
+        /// Do not run the demo (just bring the robot up).
+        #[arg(long)]
+        no_demo: bool,
+        /// Stop everything after this many seconds (default: run until Ctrl-C).
+        #[arg(long)]
+        duration: Option<f64>,
+        /// Record each operative layer's CAN traffic to DIR/{base,arm}.log (candump format).
+        #[arg(long)]
+        record: Option<PathBuf>,
+    },
+    /// Drive the base to a target (X m, Y m, θ degrees) and follow it until reached.
+    Drive {
+        /// X (m).
+        #[arg(allow_hyphen_values = true)]
+        x: f64,
+        /// Y (m).
+        #[arg(allow_hyphen_values = true)]
+        y: f64,
+        /// θ (degrees).
+        #[arg(allow_hyphen_values = true)]
+        theta_deg: f64,
+        /// Give up after this many seconds.
+        #[arg(long, default_value_t = 120.0)]
+        timeout: f64,
+    },
+    /// Move the arm to a joint target Q1..Q6 (degrees) and follow it until reached.
+    Arm {
+        /// Q1..Q6 in degrees.
+        #[arg(num_args = 6, allow_hyphen_values = true, required = true)]
+        q_deg: Vec<f64>,
+        /// Joint velocity for every joint (degrees/s); the configured limits when omitted.
+        #[arg(long)]
+        speed: Option<f64>,
+        /// Give up after this many seconds.
+        #[arg(long, default_value_t = 60.0)]
+        timeout: f64,
+    },
+    /// Open or close the gripper.
+    Gripper {
+        /// `open` or `close`.
+        action: String,
+    },
+    /// Stop base and arm (they hold until a new command).
+    Stop,
+    /// Latch the emergency stop of base and arm.
+    Estop,
+    /// Release a latched emergency stop (the robot stays stopped).
+    Reset,
+    /// Print the live status until Ctrl-C (or once with --once).
+    Status {
+        /// Print one status and exit.
+        #[arg(long)]
+        once: bool,
+    },
+    /// Print the CAN bus load of the knowledge base at its loop rates.
+    Busload {
+        /// Override the base loop rate (Hz).
+        #[arg(long)]
+        base_hz: Option<f64>,
+        /// Override the arm loop rate (Hz).
+        #[arg(long)]
+        arm_hz: Option<f64>,
+    },
+}
+
+/// Entry of the `robot` binary: the role subcommands `operative` and `sim-plant` run that
+/// process's main (as the standalone binaries do); everything else is the launcher.
+pub fn main_with_args(args: Vec<OsString>) -> Result<()> {
+    if let Some(role) = args.get(1).and_then(|a| a.to_str()) {
+        let rest: Vec<OsString> = std::iter::once(OsString::from(role))
+            .chain(args[2..].iter().cloned())
+            .collect();
+        match role {
+            "operative" => return operative::run::main_with_args(rest),
+            "sim-plant" => return sim_plant::cli::main_with_args(rest),
+            _ => {}
+        }
+    }
+    let cli = Cli::parse_from(args);
+    let kb = KnowledgeBase::load_or_embedded(cli.config.as_deref())?;
+    let robot = cli.robot.clone().unwrap_or_else(|| kb.robot_id.clone());
+    rt_core::services::quiet_iceoryx2();
+    match cli.command {
+        Cmd::Sim {
+            world,
+            no_demo,
+            duration,
+            record,
+        } => sim(&cli.config, &kb, &robot, &world, !no_demo, duration, record),
+        Cmd::Drive {
+            x,
+            y,
+            theta_deg,
+            timeout,
+        } => {
+            let mut c = Console::open(&robot)?;
+            let target = Pose2 {
+                x,
+                y,
+                theta: theta_deg.to_radians(),
+            };
+            println!("drive to x {x:.3} m, y {y:.3} m, θ {theta_deg:.1}°");
+            let out = c.drive(target, Duration::from_secs_f64(timeout), |s| {
+                println!("{}", console::base_line(s))
+            })?;
+            report(out, "base")
+        }
+        Cmd::Arm {
+            q_deg,
+            speed,
+            timeout,
+        } => {
+            let mut c = Console::open(&robot)?;
+            let mut q = [0.0; 6];
+            for (k, d) in q_deg.iter().enumerate() {
+                q[k] = d.to_radians();
+            }
+            let v = [speed.unwrap_or(0.0).to_radians(); 6];
+            println!("arm to {q_deg:?}°");
+            let out = c.arm(q, v, Duration::from_secs_f64(timeout), |s| {
+                println!("{}", console::arm_line(s))
+            })?;
+            report(out, "arm")
+        }
+        Cmd::Gripper { action } => {
+            let kind = match action.as_str() {
+                "open" => arm_cmd::GRIPPER_OPEN,
+                "close" => arm_cmd::GRIPPER_CLOSE,
+                other => bail!("gripper action `{other}`: expected `open` or `close`"),
+            };
+            let mut c = Console::open(&robot)?;
+            c.wait_for_state(false, Duration::from_secs(5))?;
+            c.send_arm(kind)
+        }
+        Cmd::Stop => both(&robot, base_cmd::STOP, arm_cmd::STOP),
+        Cmd::Estop => both(&robot, base_cmd::ESTOP, arm_cmd::ESTOP),
+        Cmd::Reset => both(&robot, base_cmd::RESET, arm_cmd::RESET),
+        Cmd::Status { once } => {
+            let mut c = Console::open(&robot)?;
+            let stop = stop_flag()?;
+            loop {
+                std::thread::sleep(Duration::from_millis(if once { 300 } else { 1000 }));
+                print_status(&mut c);
+                if once || stop.load(Ordering::Relaxed) {
+                    return Ok(());
+                }
+            }
+        }
+        Cmd::Busload { base_hz, arm_hz } => {
+            let load = rt_core::can::load::bus_load(
+                kb.can.bitrate,
+                base_hz.unwrap_or(kb.base_rate_hz()),
+                arm_hz.unwrap_or(kb.arm_rate_hz()),
+            );
+            println!("{load}");
+            load.check(kb.can.max_load).map_err(anyhow::Error::from)
+        }
+    }
+}
+
+fn report(out: Outcome, what: &str) -> Result<()> {
+    match out {
+        Outcome::Reached => {
+            println!("{what}: target reached");
+            Ok(())
+        }
+        Outcome::Stopped => bail!("{what}: stopped before the target (see flags above)"),
+        Outcome::Timeout => bail!("{what}: timeout before the target"),
+    }
+}
+
+fn both(robot: &str, base: u32, arm: u32) -> Result<()> {
+    let mut c = Console::open(robot)?;
+    // Give the new publisher a moment to connect to the layers' subscribers.
+    let _ = c.wait_for_state(true, Duration::from_secs(2));
+    let _ = c.wait_for_state(false, Duration::from_secs(2));
+    for _ in 0..3 {
+        c.send_base(base)?;
+        c.send_arm(arm)?;
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    Ok(())
+}
+
+fn stop_flag() -> Result<Arc<AtomicBool>> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let s = stop.clone();
+    ctrlc::set_handler(move || s.store(true, Ordering::SeqCst))
+        .context("installing the Ctrl-C handler")?;
+    Ok(stop)
+}
+
+fn print_status(c: &mut Console) {
+    c.poll();
+    if let Some(s) = &c.last_base {
+        println!("{}", console::base_line(s));
+    }
+    if let Some(s) = &c.last_arm {
+        println!("{}", console::arm_line(s));
+    }
+    if let Some(s) = &c.last_base_status {
+        println!("{}", console::status_line("OLMRA", s));
+    }
+    if let Some(s) = &c.last_arm_status {
+        println!("{}", console::status_line("OLARA", s));
+    }
+    if let Some(t) = &c.last_truth {
+        println!(
+            "plant truth x {:+.3} y {:+.3} θ {:+7.2}°  clearance {:.3} m  contacts {}",
+            t.base_pose[0],
+            t.base_pose[1],
+            t.base_pose[2].to_degrees(),
+            t.clearance,
+            t.contacts
+        );
+    }
+}
+
+/// A child process of the launcher, terminated when dropped.
+struct ChildProc {
+    name: &'static str,
+    child: Child,
+}
+
+impl ChildProc {
+    fn spawn(name: &'static str, args: &[String]) -> Result<Self> {
+        let exe = std::env::current_exe().context("locating the robot binary")?;
+        let mut cmd = Command::new(exe);
+        cmd.args(args);
+        // SAFETY: prctl is async-signal-safe; the closure only calls it between fork and exec.
+        unsafe {
+            cmd.pre_exec(|| {
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+                Ok(())
+            });
+        }
+        let child = cmd.spawn().with_context(|| format!("starting {name}"))?;
+        Ok(Self { name, child })
+    }
+
+    fn terminate(&mut self) {
+        if let Ok(Some(_)) = self.child.try_wait() {
+            return;
+        }
+        // SAFETY: plain kill(2) on our own child's pid.
+        unsafe {
+            libc::kill(self.child.id() as i32, libc::SIGTERM);
+        }
+        let start = Instant::now();
+        while start.elapsed() < Duration::from_secs(3) {
+            if let Ok(Some(_)) = self.child.try_wait() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        eprintln!("{} did not stop within 3 s: killing it", self.name);
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Drop for ChildProc {
+    fn drop(&mut self) {
+        self.terminate();
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn sim(
+    config: &Option<PathBuf>,
+    kb: &KnowledgeBase,
+    robot: &str,
+    world_name: &str,
+    demo: bool,
+    duration: Option<f64>,
+    record: Option<PathBuf>,
+) -> Result<()> {
+    let world = sim_plant::World::resolve(world_name)?;
+    let load = rt_core::can::load::bus_load(kb.can.bitrate, kb.base_rate_hz(), kb.arm_rate_hz());
+    println!("{} ({}) in world `{}`", kb.robot_name, robot, world.name);
+    println!("{load}");
+    load.check(kb.can.max_load)?;
+
+    let mut common = vec!["--robot".to_string(), robot.to_string()];
+    if let Some(c) = config {
+        common.push("--config".into());
+        common.push(c.display().to_string());
+    }
+    let start = world.start;
+    let mut plant_args = vec![
+        "sim-plant".to_string(),
+        "run".into(),
+        "--world".into(),
+        world_name.into(),
+    ];
+    plant_args.extend(common.iter().cloned());
+    let mut base_args = vec![
+        "operative".to_string(),
+        "base".into(),
+        "--initial-pose".into(),
+        format!("{}", start.x),
+        format!("{}", start.y),
+        format!("{}", start.theta.to_degrees()),
+    ];
+    base_args.extend(common.iter().cloned());
+    let mut arm_args = vec!["operative".to_string(), "arm".into()];
+    arm_args.extend(common.iter().cloned());
+    if let Some(dir) = &record {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        base_args.extend([
+            "--record".into(),
+            dir.join("base.log").display().to_string(),
+        ]);
+        arm_args.extend(["--record".into(), dir.join("arm.log").display().to_string()]);
+    }
+
+    let stop = stop_flag()?;
+    let mut children = vec![ChildProc::spawn("sim-plant", &plant_args)?];
+    children.push(ChildProc::spawn("operative base", &base_args)?);
+    children.push(ChildProc::spawn("operative arm", &arm_args)?);
+
+    let mut c = Console::open(robot)?;
+    c.wait_for_state(true, Duration::from_secs(20))?;
+    c.wait_for_state(false, Duration::from_secs(20))?;
+    println!("robot up: sim plant, OLMRA and OLARA running (Ctrl-C stops everything)");
+
+    let began = Instant::now();
+    let over = |stop: &AtomicBool| {
+        stop.load(Ordering::Relaxed) || duration.is_some_and(|d| began.elapsed().as_secs_f64() > d)
+    };
+    let mut result = Ok(());
+    if demo {
+        result = run_demo(&mut c, &world, &stop);
+    }
+    let mut last = Instant::now();
+    while !over(&stop) {
+        for ch in &mut children {
+            if let Ok(Some(code)) = ch.child.try_wait() {
+                result = Err(anyhow::anyhow!("{} exited ({code})", ch.name));
+                stop.store(true, Ordering::Relaxed);
+            }
+        }
+        if last.elapsed() > Duration::from_secs(1) {
+            print_status(&mut c);
+            last = Instant::now();
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    println!("stopping");
+    for ch in children.iter_mut().rev() {
+        ch.terminate();
+    }
+    result
+}
+
+/// The demo: arm to a pose, then the base around the world's obstacle to its demo target.
+fn run_demo(c: &mut Console, world: &sim_plant::World, stop: &AtomicBool) -> Result<()> {
+    let q_deg = [30.0, 40.0, 60.0, 0.0, -30.0, 20.0];
+    println!("demo: arm to {q_deg:?}°");
+    let q = q_deg.map(f64::to_radians);
+    let out = c.arm(q, [0.0; 6], Duration::from_secs(60), |s| {
+        println!("{}", console::arm_line(s))
+    })?;
+    report(out, "arm")?;
+    if stop.load(Ordering::Relaxed) {
+        return Ok(());
+    }
+    if let Some(t) = world.target {
+        println!(
+            "demo: base to x {:.2} y {:.2} θ {:.1}°",
+            t.x,
+            t.y,
+            t.theta.to_degrees()
+        );
+        let out = c.drive(t, Duration::from_secs(180), |s| {
+            println!("{}", console::base_line(s))
+        })?;
+        report(out, "base")?;
+    }
+    println!("demo done; showing live status (Ctrl-C stops)");
+    Ok(())
+}

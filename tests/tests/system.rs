@@ -1,0 +1,596 @@
+//! Multi-process system tests, as deployed: the sim plant and the operative layers run as
+//! their own processes (`robot sim-plant run`, `robot operative base|arm`), talk over
+//! iceoryx2 and the simulated CAN bus, and the test watches only the published frames.
+//!
+//! The tests of this file share the machine's two cores with RT loops, so they take a
+//! lock and run one at a time. Each uses its own robot id, hence its own services.
+
+use rt_core::config::KnowledgeBase;
+use rt_core::frames::{
+    ArmCommand, ArmState, BaseCommand, Header, PlantTruth, agent, arm_cmd, base_cmd, mode, status,
+};
+use rt_core::odometry::{Pose2, wrap_angle};
+use rt_core::services::{
+    self, ArmCommandTopic, ArmStateTopic, BaseCommandTopic, BaseStateTopic, PlantTruthTopic,
+};
+use sim_plant::World;
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+use supervisor::console::{Console, Outcome};
+use system_tests::{Proc, SIGINT, SIGKILL, node, unique_robot, wait_for};
+
+/// The `robot` binary (launcher and every role), built for the tests.
+const ROBOT: &str = env!("CARGO_BIN_EXE_robot-test");
+
+static SERIAL: Mutex<()> = Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn plant(robot: &str, world: &str) -> Proc {
+    Proc::robot(
+        ROBOT,
+        &["sim-plant", "run", "--world", world, "--robot", robot],
+    )
+}
+
+fn olmra(robot: &str, start: Pose2, extra: &[&str]) -> Proc {
+    let (x, y, t) = (
+        start.x.to_string(),
+        start.y.to_string(),
+        start.theta.to_degrees().to_string(),
+    );
+    let mut args = vec![
+        "operative",
+        "base",
+        "--robot",
+        robot,
+        "--initial-pose",
+        &x,
+        &y,
+        &t,
+    ];
+    args.extend_from_slice(extra);
+    Proc::robot(ROBOT, &args)
+}
+
+fn olara(robot: &str, extra: &[&str]) -> Proc {
+    let mut args = vec!["operative", "arm", "--robot", robot];
+    args.extend_from_slice(extra);
+    Proc::robot(ROBOT, &args)
+}
+
+fn now_ns() -> u64 {
+    rt_core::cycle::now_ns()
+}
+
+#[test]
+fn base_reaches_the_target_in_every_shipped_world_without_contact() {
+    let _g = serial();
+    for name in ["open_floor", "corridor_box", "cluttered_room"] {
+        let world = World::resolve(name).expect("shipped world");
+        let target = world.target.expect("shipped worlds have a target");
+        let robot = unique_robot("nav");
+        let _plant = plant(&robot, name);
+        let _base = olmra(&robot, world.start, &[]);
+        let n = node("nav");
+        let truth_sub = services::subscriber::<PlantTruthTopic>(&n, &robot).unwrap();
+        let mut console = Console::open(&robot).unwrap();
+        let out = console
+            .drive(target, Duration::from_secs(150), |s| {
+                eprintln!("[{name}] {}", supervisor::console::base_line(s))
+            })
+            .unwrap();
+        assert_eq!(out, Outcome::Reached, "{name}: {:?}", console.last_base);
+        let st = console.last_base.unwrap();
+        let odo_err = (st.x - target.x).hypot(st.y - target.y);
+        let odo_th = wrap_angle(st.theta - target.theta).abs();
+        assert!(
+            odo_err < 0.05 && odo_th < 3f64.to_radians(),
+            "{name}: odometry {st:?}"
+        );
+        // Let the base settle, then compare with the plant's ground truth.
+        std::thread::sleep(Duration::from_millis(300));
+        let truth: PlantTruth =
+            wait_for::<PlantTruthTopic>(&truth_sub, Duration::from_secs(2), |_| true)
+                .expect("truth");
+        let truth = services::take_newest(&truth_sub).unwrap_or(truth);
+        let [tx, ty, tth] = truth.base_pose;
+        let err = (tx - target.x).hypot(ty - target.y);
+        let th = wrap_angle(tth - target.theta).abs();
+        eprintln!(
+            "[{name}] truth error {:.1} mm {:.2}°, min clearance {:.3} m, contacts {}",
+            err * 1e3,
+            th.to_degrees(),
+            truth.clearance,
+            truth.contacts
+        );
+        assert!(err < 0.05, "{name}: truth position error {err} m");
+        assert!(
+            th < 3f64.to_radians(),
+            "{name}: truth heading error {}°",
+            th.to_degrees()
+        );
+        assert_eq!(truth.contacts, 0, "{name}: the base touched an obstacle");
+        assert!(
+            truth.clearance > 0.0,
+            "{name}: clearance {}",
+            truth.clearance
+        );
+    }
+}
+
+#[test]
+fn base_goes_around_the_corridor_box() {
+    // The box stands on the straight line from start to target: reaching the target with
+    // no contact means the base went around it (checked on the truth trajectory).
+    let _g = serial();
+    let world = World::resolve("corridor_box").unwrap();
+    let target = world.target.unwrap();
+    let robot = unique_robot("box");
+    let _plant = plant(&robot, "corridor_box");
+    let _base = olmra(&robot, world.start, &[]);
+    let n = node("box");
+    let truth_sub = services::subscriber::<PlantTruthTopic>(&n, &robot).unwrap();
+    let mut console = Console::open(&robot).unwrap();
+    let mut max_dev: f64 = 0.0;
+    let out = console
+        .drive(target, Duration::from_secs(150), |_| {
+            while let Ok(Some(t)) = truth_sub.receive() {
+                // Lateral deviation from the straight start→target line.
+                let (dx, dy) = (target.x - world.start.x, target.y - world.start.y);
+                let l = dx.hypot(dy);
+                let d = ((t.base_pose[0] - world.start.x) * dy
+                    - (t.base_pose[1] - world.start.y) * dx)
+                    .abs()
+                    / l;
+                max_dev = max_dev.max(d);
+            }
+        })
+        .unwrap();
+    assert_eq!(out, Outcome::Reached);
+    assert!(
+        max_dev > 0.2,
+        "the base never left the straight line ({max_dev} m): it cannot have gone around the box"
+    );
+}
+
+#[test]
+fn arm_reaches_joint_target_within_limits_in_every_published_state() {
+    let _g = serial();
+    let kb = KnowledgeBase::embedded();
+    let robot = unique_robot("arm");
+    let _plant = plant(&robot, "open_floor");
+    let _arm = olara(&robot, &[]);
+    let n = node("arm");
+    let state_sub = services::subscriber::<ArmStateTopic>(&n, &robot).unwrap();
+    let truth_sub = services::subscriber::<PlantTruthTopic>(&n, &robot).unwrap();
+    let cmd_pub = services::publisher::<ArmCommandTopic>(&n, &robot).unwrap();
+    wait_for::<ArmStateTopic>(&state_sub, Duration::from_secs(20), |_| true)
+        .expect("OLARA publishes");
+
+    let q_target = [50.0f64, 60.0, 120.0, -30.0, 30.0, -80.0].map(f64::to_radians);
+    let request_id = 77;
+    let cmd = ArmCommand {
+        header: Header::new(agent::HARNESS, 1, now_ns()),
+        kind: arm_cmd::TARGET,
+        q: q_target,
+        request_id,
+        ..Default::default()
+    };
+    let period = 1.0 / kb.arm_rate_hz();
+    let start = Instant::now();
+    let mut sent = Instant::now() - Duration::from_secs(1);
+    let mut prev: Option<ArmState> = None;
+    let mut frames = 0;
+    let mut reached = None;
+    while start.elapsed() < Duration::from_secs(60) && reached.is_none() {
+        if prev.is_none_or(|p| p.request_id != request_id)
+            && sent.elapsed() > Duration::from_millis(100)
+        {
+            let mut c = cmd;
+            c.header.stamp_ns = now_ns();
+            c.header.seq += 1;
+            services::publish(&cmd_pub, c).unwrap();
+            sent = Instant::now();
+        }
+        while let Ok(Some(s)) = state_sub.receive() {
+            let s: ArmState = *s.payload();
+            for k in 0..6 {
+                assert!(
+                    s.q_cmd[k] >= kb.arm.q_min[k] - 1e-9 && s.q_cmd[k] <= kb.arm.q_max[k] + 1e-9,
+                    "setpoint beyond Table 1: {s:?}"
+                );
+                // Measured joints: within the limits up to the encoder resolution.
+                assert!(
+                    s.q[k] >= kb.arm.q_min[k] - 2e-4 && s.q[k] <= kb.arm.q_max[k] + 2e-4,
+                    "joint beyond Table 1: {s:?}"
+                );
+                assert!(
+                    s.qd_cmd[k].abs() <= kb.arm.v_max[k] * (1.0 + 1e-6) + 1e-9,
+                    "velocity limit: joint {k} {}",
+                    s.qd_cmd[k]
+                );
+            }
+            if let Some(p) = prev
+                && s.header.seq == p.header.seq + 1
+                && s.request_id == request_id
+                && p.request_id == request_id
+            {
+                for k in 0..6 {
+                    let acc = (s.qd_cmd[k] - p.qd_cmd[k]) / period;
+                    assert!(
+                        acc.abs() <= kb.arm.a_max[k] * 1.01 + 1e-6,
+                        "acceleration limit: joint {k} {acc} > {}",
+                        kb.arm.a_max[k]
+                    );
+                }
+            }
+            frames += 1;
+            if s.request_id == request_id && s.flags & status::TARGET_REACHED != 0 {
+                reached = Some(s);
+            }
+            prev = Some(s);
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let s = reached.expect("arm target reached within 60 s");
+    assert!(frames > 100);
+    for k in 0..6 {
+        let e = (s.q[k] - q_target[k]).abs().to_degrees();
+        assert!(e < 0.2, "joint {} off by {e}°", k + 1);
+    }
+    std::thread::sleep(Duration::from_millis(200));
+    let truth = wait_for::<PlantTruthTopic>(&truth_sub, Duration::from_secs(2), |_| true).unwrap();
+    let truth = services::take_newest(&truth_sub).unwrap_or(truth);
+    for k in 0..6 {
+        let e = (truth.q[k] - q_target[k]).abs().to_degrees();
+        assert!(e < 0.2, "plant joint {} off by {e}°", k + 1);
+    }
+    assert_eq!(truth.hard_stops, 0);
+}
+
+#[test]
+fn direct_mode_stops_within_watchdog_plus_two_periods_when_commands_stop() {
+    let _g = serial();
+    let kb = KnowledgeBase::embedded();
+    let robot = unique_robot("wd");
+    let _plant = plant(&robot, "open_floor");
+    let _base = olmra(&robot, World::resolve("open_floor").unwrap().start, &[]);
+    let _arm = olara(&robot, &[]);
+    let n = node("wd");
+    let base_sub = services::subscriber::<BaseStateTopic>(&n, &robot).unwrap();
+    let arm_sub = services::subscriber::<ArmStateTopic>(&n, &robot).unwrap();
+    let base_pub = services::publisher::<BaseCommandTopic>(&n, &robot).unwrap();
+    let arm_pub = services::publisher::<ArmCommandTopic>(&n, &robot).unwrap();
+    wait_for::<BaseStateTopic>(&base_sub, Duration::from_secs(20), |_| true)
+        .expect("OLMRA publishes");
+    wait_for::<ArmStateTopic>(&arm_sub, Duration::from_secs(20), |_| true)
+        .expect("OLARA publishes");
+
+    // Stream direct-mode commands for 1.5 s at 50 Hz.
+    let mut last_base = 0;
+    let mut last_arm = 0;
+    for seq in 1..=75u64 {
+        let t = now_ns();
+        let b = BaseCommand {
+            header: Header::new(agent::HARNESS, seq, t),
+            kind: base_cmd::VELOCITY,
+            v: 0.2,
+            omega: 0.1,
+            ..Default::default()
+        };
+        let a = ArmCommand {
+            header: Header::new(agent::HARNESS, seq, t),
+            kind: arm_cmd::VELOCITY,
+            qd: [0.1, 0.1, 0.1, 0.1, 0.1, 0.1],
+            ..Default::default()
+        };
+        services::publish(&base_pub, b).unwrap();
+        services::publish(&arm_pub, a).unwrap();
+        last_base = t;
+        last_arm = t;
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // The layers moved in direct mode...
+    let moving = wait_for::<BaseStateTopic>(&base_sub, Duration::from_secs(1), |s| {
+        s.mode == mode::DIRECT && s.cmd_right != 0.0
+    });
+    assert!(moving.is_some(), "the base never moved in direct mode");
+    // ...then the stream stopped: the first frame with zero commanded velocity.
+    let b = wait_for::<BaseStateTopic>(&base_sub, Duration::from_secs(3), |s| {
+        s.header.stamp_ns > last_base && s.cmd_right == 0.0 && s.cmd_left == 0.0
+    })
+    .expect("base stopped");
+    let a = wait_for::<ArmStateTopic>(&arm_sub, Duration::from_secs(3), |s| {
+        s.header.stamp_ns > last_arm && s.qd_cmd.iter().all(|v| *v == 0.0)
+    })
+    .expect("arm stopped");
+    let wd = kb.safety.command_watchdog;
+    let base_limit = wd + 2.0 / kb.base_rate_hz();
+    let arm_limit = wd + 2.0 / kb.arm_rate_hz();
+    let base_t = (b.header.stamp_ns - last_base) as f64 * 1e-9;
+    let arm_t = (a.header.stamp_ns - last_arm) as f64 * 1e-9;
+    eprintln!(
+        "stopped after the last command: base {:.1} ms (limit {:.1}), arm {:.1} ms (limit {:.1})",
+        base_t * 1e3,
+        base_limit * 1e3,
+        arm_t * 1e3,
+        arm_limit * 1e3
+    );
+    assert!(
+        base_t <= base_limit,
+        "base stopped after {base_t} s > {base_limit} s"
+    );
+    assert!(
+        arm_t <= arm_limit,
+        "arm stopped after {arm_t} s > {arm_limit} s"
+    );
+    assert!(
+        b.flags & status::WATCHDOG != 0 && a.flags & status::WATCHDOG != 0,
+        "watchdog flag published"
+    );
+    // And they stay stopped.
+    std::thread::sleep(Duration::from_millis(300));
+    let b = wait_for::<BaseStateTopic>(&base_sub, Duration::from_secs(1), |_| true).unwrap();
+    let b = services::take_newest(&base_sub).unwrap_or(b);
+    assert!(
+        b.cmd_right == 0.0 && b.cmd_left == 0.0 && b.v.abs() < 0.01,
+        "{b:?}"
+    );
+}
+
+#[test]
+fn bad_commands_are_rejected_counted_and_nothing_moves() {
+    let _g = serial();
+    let robot = unique_robot("bad");
+    let _plant = plant(&robot, "open_floor");
+    let _base = olmra(&robot, World::resolve("open_floor").unwrap().start, &[]);
+    let _arm = olara(&robot, &[]);
+    let n = node("bad");
+    let base_sub = services::subscriber::<BaseStateTopic>(&n, &robot).unwrap();
+    let arm_sub = services::subscriber::<ArmStateTopic>(&n, &robot).unwrap();
+    let truth_sub = services::subscriber::<PlantTruthTopic>(&n, &robot).unwrap();
+    let base_pub = services::publisher::<BaseCommandTopic>(&n, &robot).unwrap();
+    let arm_pub = services::publisher::<ArmCommandTopic>(&n, &robot).unwrap();
+    wait_for::<BaseStateTopic>(&base_sub, Duration::from_secs(20), |_| true).unwrap();
+    wait_for::<ArmStateTopic>(&arm_sub, Duration::from_secs(20), |_| true).unwrap();
+    let t0 = wait_for::<PlantTruthTopic>(&truth_sub, Duration::from_secs(5), |_| true).unwrap();
+
+    let t = now_ns();
+    let h = |seq| Header::new(agent::HARNESS, seq, t);
+    let bad_base = [
+        BaseCommand {
+            header: h(1),
+            kind: base_cmd::VELOCITY,
+            v: f64::NAN,
+            ..Default::default()
+        },
+        BaseCommand {
+            header: h(2),
+            kind: base_cmd::VELOCITY,
+            v: 50.0,
+            ..Default::default()
+        },
+        BaseCommand {
+            header: Header::new(agent::HARNESS, 3, t.saturating_sub(5_000_000_000)),
+            kind: base_cmd::VELOCITY,
+            v: 0.2,
+            ..Default::default()
+        },
+        BaseCommand {
+            header: h(4),
+            kind: 99,
+            v: 0.2,
+            ..Default::default()
+        },
+        BaseCommand {
+            header: h(5),
+            kind: base_cmd::TARGET,
+            target: [f64::INFINITY, 0.0, 0.0],
+            ..Default::default()
+        },
+    ];
+    let bad_arm = [
+        ArmCommand {
+            header: h(1),
+            kind: arm_cmd::VELOCITY,
+            qd: [f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0],
+            ..Default::default()
+        },
+        ArmCommand {
+            header: h(2),
+            kind: arm_cmd::TARGET,
+            q: [0.0, 0.0, 3.0, 0.0, 0.0, 0.0],
+            ..Default::default()
+        },
+        ArmCommand {
+            header: h(3),
+            kind: arm_cmd::VELOCITY,
+            qd: [10.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            ..Default::default()
+        },
+        ArmCommand {
+            header: h(4),
+            kind: 1234,
+            ..Default::default()
+        },
+    ];
+    for (i, c) in bad_base.iter().enumerate() {
+        services::publish(&base_pub, *c).unwrap();
+        let want = i as u64 + 1;
+        wait_for::<BaseStateTopic>(&base_sub, Duration::from_secs(2), |s| s.rejected >= want)
+            .unwrap_or_else(|| panic!("base command {i} ({c:?}) was not counted as rejected"));
+    }
+    for (i, c) in bad_arm.iter().enumerate() {
+        services::publish(&arm_pub, *c).unwrap();
+        let want = i as u64 + 1;
+        wait_for::<ArmStateTopic>(&arm_sub, Duration::from_secs(2), |s| s.rejected >= want)
+            .unwrap_or_else(|| panic!("arm command {i} ({c:?}) was not counted as rejected"));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    let b = services::take_newest(&base_sub).unwrap();
+    let a = services::take_newest(&arm_sub).unwrap();
+    assert_eq!(b.rejected, bad_base.len() as u64);
+    assert_eq!(a.rejected, bad_arm.len() as u64);
+    assert!(b.cmd_right == 0.0 && b.cmd_left == 0.0, "{b:?}");
+    assert!(a.qd_cmd.iter().all(|v| *v == 0.0), "{a:?}");
+    let t1 = services::take_newest(&truth_sub).unwrap();
+    let moved = (t1.base_pose[0] - t0.base_pose[0]).hypot(t1.base_pose[1] - t0.base_pose[1]);
+    assert!(moved < 1e-3, "the base moved {moved} m");
+    for k in 0..6 {
+        assert!((t1.q[k] - t0.q[k]).abs() < 1e-3, "joint {k} moved");
+    }
+}
+
+#[test]
+fn an_operative_layer_killed_with_sigkill_restarts_and_runs() {
+    let _g = serial();
+    let robot = unique_robot("kill");
+    let world = World::resolve("open_floor").unwrap();
+    let _plant = plant(&robot, "open_floor");
+    let n = node("kill");
+    let base_sub = services::subscriber::<BaseStateTopic>(&n, &robot).unwrap();
+    let mut base = olmra(&robot, world.start, &[]);
+    wait_for::<BaseStateTopic>(&base_sub, Duration::from_secs(20), |_| true)
+        .expect("first run publishes");
+    base.signal(SIGKILL);
+    assert!(base.wait_exit(Duration::from_secs(5)).is_some());
+    // Restart with the same command, no clean-up in between.
+    let _base = olmra(&robot, world.start, &[]);
+    let fresh =
+        wait_for::<BaseStateTopic>(&base_sub, Duration::from_secs(20), |s| s.header.seq < 50)
+            .expect("the restarted layer publishes");
+    assert_eq!(
+        fresh.mode,
+        mode::IDLE,
+        "a restarted layer starts idle, not moving"
+    );
+    let mut console = Console::open(&robot).unwrap();
+    let target = Pose2 {
+        x: world.start.x + 0.5,
+        y: world.start.y,
+        theta: world.start.theta,
+    };
+    let out = console
+        .drive(target, Duration::from_secs(60), |_| {})
+        .unwrap();
+    assert_eq!(out, Outcome::Reached);
+
+    // The arm layer too, and the plant.
+    let arm_sub = services::subscriber::<ArmStateTopic>(&n, &robot).unwrap();
+    let mut arm = olara(&robot, &[]);
+    wait_for::<ArmStateTopic>(&arm_sub, Duration::from_secs(20), |_| true).unwrap();
+    arm.signal(SIGKILL);
+    arm.wait_exit(Duration::from_secs(5)).unwrap();
+    let _arm = olara(&robot, &[]);
+    wait_for::<ArmStateTopic>(&arm_sub, Duration::from_secs(20), |s| s.header.seq < 50)
+        .expect("restarted arm publishes");
+}
+
+#[test]
+fn ctrl_c_stops_every_process_cleanly() {
+    let _g = serial();
+    let robot = unique_robot("int");
+    let n = node("int");
+    let base_sub = services::subscriber::<BaseStateTopic>(&n, &robot).unwrap();
+    let mut plant = plant(&robot, "open_floor");
+    let mut base = olmra(&robot, Pose2::default(), &[]);
+    let mut arm = olara(&robot, &[]);
+    wait_for::<BaseStateTopic>(&base_sub, Duration::from_secs(20), |_| true).unwrap();
+    std::thread::sleep(Duration::from_millis(500));
+    for p in [&mut base, &mut arm, &mut plant] {
+        p.signal(SIGINT);
+        let code = p.wait_exit(Duration::from_secs(5));
+        assert_eq!(code, Some(0), "{} did not exit cleanly on Ctrl-C", p.name);
+    }
+}
+
+#[test]
+fn a_recorded_trace_replays_byte_identically_in_both_directions() {
+    let _g = serial();
+    let dir = std::env::temp_dir().join(format!("robuter-replay-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let trace = dir.join("base.log");
+    // Record a real multi-process run: OLMRA's CAN traffic while it drives.
+    {
+        let robot = unique_robot("rec");
+        let world = World::resolve("open_floor").unwrap();
+        let _plant = plant(&robot, "open_floor");
+        let mut base = olmra(&robot, world.start, &["--record", trace.to_str().unwrap()]);
+        let mut console = Console::open(&robot).unwrap();
+        let target = Pose2 {
+            x: world.start.x + 1.0,
+            y: world.start.y + 0.3,
+            theta: 0.5,
+        };
+        assert_eq!(
+            console
+                .drive(target, Duration::from_secs(60), |_| {})
+                .unwrap(),
+            Outcome::Reached
+        );
+        base.signal(SIGINT);
+        assert_eq!(base.wait_exit(Duration::from_secs(5)), Some(0));
+    }
+    let text = std::fs::read_to_string(&trace).unwrap();
+    assert!(text.lines().count() > 500, "the recording holds the run");
+
+    let run = |args: &[&str]| {
+        let out = std::process::Command::new(ROBOT)
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "robot {args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    };
+    let t = trace.to_str().unwrap();
+    let outs: Vec<_> = (0..2).map(|i| dir.join(format!("plant{i}.log"))).collect();
+    for o in &outs {
+        run(&[
+            "sim-plant",
+            "replay",
+            "plant",
+            "--trace",
+            t,
+            "--out",
+            o.to_str().unwrap(),
+        ]);
+    }
+    let a = std::fs::read(&outs[0]).unwrap();
+    assert!(!a.is_empty());
+    assert_eq!(
+        a,
+        std::fs::read(&outs[1]).unwrap(),
+        "plant replay differs between two runs"
+    );
+
+    let outs: Vec<_> = (0..2).map(|i| dir.join(format!("ctl{i}.log"))).collect();
+    for o in &outs {
+        run(&[
+            "sim-plant",
+            "replay",
+            "controller",
+            "--role",
+            "base",
+            "--trace",
+            t,
+            "--out",
+            o.to_str().unwrap(),
+            "--target",
+            "1.0,0.3,30",
+        ]);
+    }
+    let a = std::fs::read(&outs[0]).unwrap();
+    assert!(!a.is_empty());
+    assert_eq!(
+        a,
+        std::fs::read(&outs[1]).unwrap(),
+        "controller replay differs between two runs"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
