@@ -43,6 +43,12 @@ pub const MAX_RX_PER_CYCLE: usize = 128;
 /// limit is taken as a counter reset, not as motion.
 pub const ENCODER_JUMP_FACTOR: f64 = 3.0;
 
+/// The shortest interval the jump check assumes between two encoder frames (s). Frames are
+/// stamped on receipt, and after a stall of the host or the bus two frames that the card
+/// sent far apart arrive back to back: the check must not mistake that motion for a
+/// counter reset (this VM stalls for up to ~100 ms).
+pub const ENCODER_STALL_TOLERANCE: f64 = 0.25;
+
 /// The operative layer of the mobile base.
 pub struct Olmra {
     sender: u32,
@@ -269,13 +275,15 @@ impl Olmra {
                 f64::from(dl) * self.rad_per_tick,
                 f64::from(dr) * self.rad_per_tick,
             );
-            let limit = ENCODER_JUMP_FACTOR * self.geometry.wheel_speed_max * dt.max(self.dt);
+            let limit = ENCODER_JUMP_FACTOR
+                * self.geometry.wheel_speed_max
+                * dt.max(ENCODER_STALL_TOLERANCE);
             if wl.abs() > limit || wr.abs() > limit {
                 self.values.can_errors += 1;
             } else {
                 let r = self.geometry.wheel_radius;
                 self.odometry.step(wl * r, wr * r);
-                if dt > 0.0 {
+                if dt > 0.5 * self.dt {
                     self.wheel_meas = (wr / dt, wl / dt);
                 }
             }
