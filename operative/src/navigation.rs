@@ -4,59 +4,78 @@
 //!
 //! # Method
 //!
-//! A reactive planner of the Vector Field Histogram family (VFH, Borenstein & Koren 1991,
-//! "The vector field histogram — fast obstacle avoidance for mobile robots"; VFH+, Ulrich &
-//! Borenstein 1998, "VFH+: reliable obstacle avoidance for fast mobile robots"), made for a
-//! rectangular base that is not a point, and guided by a navigation function so that it
-//! goes round obstacles rather than into their dead ends (the "global dynamic window" of
-//! Brock & Khatib 1999):
+//! A planner of the Vector Field Histogram family (VFH, Borenstein & Koren 1991, "The vector
+//! field histogram — fast obstacle avoidance for mobile robots"; VFH+, Ulrich & Borenstein
+//! 1998, "VFH+: reliable obstacle avoidance for fast mobile robots"), made for a rectangular
+//! base that is not a point (the front is 0.70 m ahead of O_B, the rear 0.32 m behind), and
+//! guided by a navigation function so that it goes round obstacles rather than into their
+//! dead ends (as the "global dynamic window" of Brock & Khatib 1999). Four layers, from
+//! coarse to exact:
 //!
-//! 1. **Histogram grid.** As in VFH, obstacle points are accumulated in a grid aligned with
-//!    R_A ([`GRID_CELLS`]² cells of [`GRID_CELL`]), which scrolls with the base. It keeps what
-//!    left the sensors' view (beside and behind the base) for [`MEMORY_TIME`].
+//! 1. **Histogram grid** (VFH's certainty grid). Obstacle points are accumulated in a grid
+//!    aligned with R_A ([`GRID_CELLS`]² cells of [`GRID_CELL`]), indexed modulo its size so
+//!    that it scrolls with the base without copying. It keeps what left the sensors' view
+//!    (beside and behind the base) for [`MEMORY_TIME`], and forgets at once a remembered
+//!    point that a sensor now sees through (farther than the outline's corners).
 //! 2. **Navigation function.** A wavefront (Dijkstra) from the target over that grid gives
 //!    every cell its cost to the target, through obstacles grown by the half width of the
-//!    outline, with an extra cost within the corner radius of the outline (paths keep their
-//!    distance, and run down the middle of narrow passages). The cells on the previous path
-//!    cost less, so the side chosen round an obstacle does not flip. A round is computed in
-//!    phases over several steps (bounded work per step) and then swapped in.
-//! 3. **Polar histogram and rollouts.** The candidate motions are VFH+'s directions — [`SECTORS`]
-//!    sectors of 5° plus the exact direction of the target: turn in place to it (allowed when
-//!    the swept circle of the corners is free, computed exactly), then go straight, as far
-//!    as the outline, swept straight ahead with a hard margin, stays free — and VFH+'s
-//!    trajectories: arcs of a few curvatures followed by a second arc, along which the whole
-//!    outline is checked against the grid's distance field. This is VFH+'s masked polar
-//!    histogram with its trajectory mask, for a rectangle.
-//! 4. **Selection.** Each admissible candidate costs the navigation function at its end,
-//!    plus the turning it needs, a penalty for a clearance below `clearance`, and a term that
-//!    keeps the previous choice (hysteresis, as VFH+'s third cost term).
-//! 5. **Velocities.** ω follows the chosen direction (proportional, limited by ω_max,
-//!    √(2·α·error) and the rotation room) or the chosen curvature (ω = κ·v). v is limited by
-//!    v_max, the wheel speed limit, √(2·a·distance) for a smooth stop at the target, the free
-//!    distance ahead (slow within `proximity_slow`, stop at `proximity_stop`), and a heading
-//!    factor (the base turns in place when the error is large). Both then change by at most
-//!    a_max·dt and α_max·dt per step.
-//! 6. **Arrival.** Within the position tolerance the base stops and turns in place to
-//!    θ_target (the short way when the swept corners allow it, else the long way), then
-//!    reports [`NavState::Reached`] with v = ω = 0. Close to the target (20 cm), a target
-//!    behind the base is reached backwards rather than by turning round.
-//! 7. **Blocked.** When no candidate is admissible, the outline placed at the target would
-//!    overlap an obstacle, or the navigation function finds no way, the base stops; after
-//!    [`BLOCKED_DELAY`] it reports [`NavState::Blocked`], and it resumes by itself when a
-//!    way opens.
+//!    outline, with an extra cost within `clearance` of that. The cells along the previous
+//!    path cost less, so the side chosen round an obstacle does not flip. A target off the
+//!    grid seeds its border at the straight-line distance. A round runs in phases over
+//!    several steps ([`PLAN_BUDGET`] cells a step) and is then swapped in.
+//! 3. **Local path.** The navigation function knows a disc, not a 1.02 m × 0.68 m outline:
+//!    it would send the base askew into a 0.95 m gap. A hybrid A* (Dolgov et al. 2008) over
+//!    (x, y, θ), with 0.2 m arcs and 30° turns in place as moves, the whole outline checked
+//!    on the grid's distance field at every move and the navigation function as heuristic,
+//!    finds the way for the outline some 3 m ahead — lining up before a narrow passage —
+//!    in about 10 steps (a few hundred nodes). The base follows it (aiming 0.4 m ahead,
+//!    stopping before each turn in place); the next search starts at once, favouring the
+//!    previous path (hysteresis).
+//! 4. **Masked polar histogram** (VFH+). Every step, and whatever is followed, the exact
+//!    points near the base (seen and remembered) decide: the outline turned to a direction
+//!    is swept straight ahead with a hard margin (free run, lateral clearance), and the
+//!    room to turn in place is computed exactly in both directions from the swept circle
+//!    of the corners. When the local path is not free by these, the base picks itself the
+//!    best of VFH+'s candidates: [`SECTORS`] directions of 5° plus the target's (turn in
+//!    place, then straight) and two-arc trajectories (VFH+'s trajectory mask, the outline
+//!    checked along them and confirmed on the exact points), each costing the navigation
+//!    function at its end plus turning, a clearance below `clearance`, an end that leaves
+//!    no way on (facing a wall, entering a passage askew), and leaving the previous choice
+//!    (VFH+'s hysteresis term). Backing up straight is the way out of a wedge.
+//!
+//! The velocities: ω follows the chosen direction (proportional, limited by ω_max, by
+//! √(2·α·error) and by the rotation room; a turn in place only once the base has nearly
+//! stopped) or curvature (ω = κ·v); v is limited by v_max, the wheel speed limit,
+//! √(2·a·distance) for a smooth stop at the target and before each turn in place, the free
+//! run ahead (slow within `proximity_slow`, stop at `proximity_stop`), and a heading factor.
+//! Both then change by at most a_max·dt and α_max·dt per step.
+//!
+//! **Arrival.** Near the target and in sight, the base drives straight to it; within the
+//! position tolerance it stops and turns in place to θ_target (the short way when the
+//! swept corners allow it, else the long way), then reports [`NavState::Reached`] with
+//! v = ω = 0. Within 20 cm, a target behind the base is reached backwards.
+//!
+//! **Blocked.** When no motion is admissible, the outline placed at the target would overlap
+//! an obstacle, or the navigation function finds no way, the base stops; after
+//! [`BLOCKED_DELAY`] it reports [`NavState::Blocked`], and it resumes by itself when a way
+//! opens. Like any planner on a local window it can be misled by what it has not seen: the
+//! piloting layer gives intermediate targets where a global plan is needed.
 //!
 //! # Realtime
 //!
-//! [`Navigator::step`] runs inside the operative cycle: no allocation (the grids are
-//! allocated by [`Navigator::new`]), no lock, no I/O. Its work is bounded: the points near
-//! the base (at most [`OBSTACLE_CAPACITY`] seen plus the remembered cells of a disc), the
-//! candidates, and one phase or [`PLAN_BUDGET`] cells of the navigation function.
+//! [`Navigator::step`] runs inside the operative cycle: no allocation (the grids, about
+//! 1.5 MB, are allocated by [`Navigator::new`]), no lock, no I/O. Its work is bounded: the
+//! points near the base (at most [`OBSTACLE_CAPACITY`] seen plus the remembered cells of a
+//! disc), the candidates, one phase or [`PLAN_BUDGET`] cells of the navigation function and
+//! a bounded number of search expansions — the two budgets scaled to the period
+//! ([`BUDGET_PERIOD`]), so that a 1 kHz cycle does a fifth of the work of a 200 Hz one.
 //!
 //! # Obstacles
 //!
 //! [`ObstacleSet`] holds points in R_B (x forward, y left), in metres, at the pose passed to
-//! the same [`Navigator::step`]. It should cover the whole belt around the base, not only
-//! the laser (which sees nothing behind x = 0.65 m): the sonar belt too.
+//! the same [`Navigator::step`]; [`ObstacleSet::carry`] moves a scan taken at an earlier
+//! pose there. It should cover the belt around the base, not only the laser (which sees
+//! nothing behind x = 0.65 m): the sonar belt too.
 
 use heapless::Vec as FixedVec;
 use rt_core::config::{BaseGeometry, NavigationParams, SafetyLimits};
@@ -81,8 +100,12 @@ pub const GRID_CELLS: usize = 128;
 /// Size of a grid cell (m).
 pub const GRID_CELL: f64 = 0.05;
 
-/// Cells the wavefront settles per step: bounds the planner's share of one cycle.
-pub const PLAN_BUDGET: usize = 2048;
+/// Cells the wavefront settles per step of [`BUDGET_PERIOD`] (fewer at shorter periods):
+/// bounds the planner's share of one cycle.
+pub const PLAN_BUDGET: usize = 1024;
+
+/// The period the per-step budgets are given for (s): at 1 kHz a step does a fifth.
+pub const BUDGET_PERIOD: f64 = 0.005;
 
 /// Hard margin around the outline, as a fraction of `proximity_stop`: the distance to
 /// obstacles that a candidate motion and a turn in place keep.
@@ -100,6 +123,8 @@ const STEER_GAIN: f64 = 2.0;
 const HEADING_FULL_SPEED: f64 = 0.15;
 /// Heading errors above this stop v: the base turns in place (rad).
 const HEADING_ZERO_SPEED: f64 = 0.6;
+/// A turn in place gets its full yaw rate only below this forward speed (m/s).
+const TURN_SPEED: f64 = 0.1;
 /// Slowest forward speed while an obstacle is within `proximity_slow` (m/s).
 const CREEP_SPEED: f64 = 0.05;
 /// Within this distance a target behind the base is reached backwards (m).
@@ -121,8 +146,9 @@ const RAY_LENGTH: f64 = 1.5;
 /// Spacing of the check points on the outline (m). A point between two check points that
 /// are both `margin` away from it is at least √(margin² − step²/4) from the outline.
 const OUTLINE_STEP: f64 = 0.05;
-/// Capacity of the outline's check points.
+/// Capacity of the outline's check points, and of the discs that cover it.
 const OUTLINE_POINTS: usize = 128;
+const DISCS: usize = 16;
 
 /// Cost of turning in place (m of path per rad).
 const W_TURN: f64 = 0.4;
@@ -148,8 +174,40 @@ const VERIFY_TRIES: usize = 8;
 const W_PREVIOUS_DIRECTION: f64 = 0.3;
 const W_PREVIOUS_CURVATURE: f64 = 0.2;
 
-/// Capacity of the working set of points near the base (seen and remembered).
-const NEAR_CAPACITY: usize = 4096;
+/// Step of the local search between two nodes (m), and the curvatures it tries (1/m).
+const SEARCH_STEP: f64 = 0.2;
+const SEARCH_CURVATURES: [f64; 5] = [-2.0, -1.0, 0.0, 1.0, 2.0];
+/// Turn in place of one search move (rad), checked every third of it.
+const SEARCH_TURN: f64 = PI / 6.0;
+/// Nodes of one local search, and nodes expanded per step of [`BUDGET_PERIOD`] (bounds the
+/// work of a step).
+const SEARCH_NODES: usize = 8192;
+const SEARCH_BUDGET: usize = 48;
+/// The search ends this far down the navigation function (m of path), or at the target.
+const SEARCH_HORIZON: f64 = 3.5;
+/// The search also ends this far from its start (m), on a way down the navigation function.
+const SEARCH_REACH: f64 = 2.5;
+/// Weight of the navigation function in the search (weighted A*: faster, nearly as good).
+const SEARCH_GREED: f64 = 1.5;
+/// Cost factor of the moves near the previous local path (hysteresis between searches).
+const SEARCH_KEEP: f64 = 0.6;
+/// Within this distance of the target the search ends, and the base drives straight (m).
+const SEARCH_ARRIVAL: f64 = 0.3;
+/// Cells (m) and headings of the search's closed set, and cells per side of its window.
+const SEARCH_CELL: f64 = 0.1;
+const SEARCH_HEADINGS: usize = 16;
+const SEARCH_SIDE: usize = 64;
+/// Poses of a local path, at most.
+const LOCAL_PATH: usize = 96;
+/// The base aims this far ahead on the local path (m), and drops the path beyond this
+/// deviation from it (m).
+const FOLLOW_AHEAD: f64 = 0.4;
+const FOLLOW_DEVIATION: f64 = 0.2;
+/// Longest lookahead used (m); a longer one in the knowledge base is capped to it.
+const LOOKAHEAD_MAX: f64 = 1.6;
+/// Capacity of the working set of points near the base: the points seen, plus at most one
+/// remembered point per cell of the disc of reach (radius about 2.3 m: some 7 300 cells).
+const NEAR_CAPACITY: usize = OBSTACLE_CAPACITY + 8192;
 /// Path cost per metre through the inflated zone: crossed only when nothing else leads on.
 const BLOCK_COST: f32 = 1.0e4;
 /// A plan whose cost exceeds the straight distance by this many inflated cells crosses
@@ -229,6 +287,20 @@ impl ObstacleSet {
         &self.points
     }
 
+    /// Re-expresses the points, taken in R_B at pose `from`, in R_B at pose `to` (both in
+    /// R_A, from odometry): a scan slower than the cycle stays valid between scans.
+    pub fn carry(&mut self, from: Pose2, to: Pose2) {
+        let d = wrap_angle(from.theta - to.theta);
+        let (c, s) = (d.cos(), d.sin());
+        let (ct, st) = (to.theta.cos(), to.theta.sin());
+        let (dx, dy) = (from.x - to.x, from.y - to.y);
+        let (ox, oy) = (ct * dx + st * dy, -st * dx + ct * dy);
+        for p in self.points.iter_mut() {
+            let (x, y) = (f64::from(p[0]), f64::from(p[1]));
+            *p = [(ox + c * x - s * y) as f32, (oy + s * x + c * y) as f32];
+        }
+    }
+
     /// Distance from the rectangular outline of the base to the nearest point (m); 0 when
     /// a point is inside the outline, +∞ when the set is empty.
     pub fn nearest_to_outline(&self, geometry: &BaseGeometry) -> f64 {
@@ -239,9 +311,19 @@ impl ObstacleSet {
     }
 }
 
+/// A boxed slice of `n` copies of `value`, every element written now: no lazily mapped
+/// zero page is left to fault in later, inside the cycle (`vec![0; n]` would leave them).
+fn filled<T: Clone>(value: T, n: usize) -> Box<[T]> {
+    let mut v = Vec::with_capacity(n);
+    v.resize(n, value);
+    v.into_boxed_slice()
+}
+
 /// Distance from the outline rectangle of `geometry` (in R_B) to the point (x, y); 0 inside.
 fn outline_distance(geometry: &BaseGeometry, x: f64, y: f64) -> f64 {
-    let dx = (-geometry.outline_rear - x).max(x - geometry.outline_front).max(0.0);
+    let dx = (-geometry.outline_rear - x)
+        .max(x - geometry.outline_front)
+        .max(0.0);
     let dy = (y.abs() - geometry.outline_half_width).max(0.0);
     dx.hypot(dy)
 }
@@ -301,7 +383,7 @@ struct LocalMap {
 impl LocalMap {
     fn new() -> Self {
         Self {
-            cells: vec![EMPTY_CELL; GRID_CELLS * GRID_CELLS].into_boxed_slice(),
+            cells: filled(EMPTY_CELL, GRID_CELLS * GRID_CELLS),
             now_ms: 0,
             step: 0,
             memory_ms: (MEMORY_TIME * 1e3) as u32,
@@ -310,7 +392,10 @@ impl LocalMap {
 
     /// World cell of a position in R_A.
     fn world_cell(x: f64, y: f64) -> [i64; 2] {
-        [(x / GRID_CELL).floor() as i64, (y / GRID_CELL).floor() as i64]
+        [
+            (x / GRID_CELL).floor() as i64,
+            (y / GRID_CELL).floor() as i64,
+        ]
     }
 
     fn slot(c: [i64; 2]) -> usize {
@@ -329,11 +414,34 @@ impl LocalMap {
             })
     }
 
-    /// Records the points of `obstacles` (R_B at `pose`) within the window around the base.
-    fn insert(&mut self, pose: Pose2, obstacles: &ObstacleSet) {
+    /// Records the points of `obstacles` (R_B at `pose`) within the window around the base,
+    /// after forgetting the remembered points that a sensor now sees through: those on the
+    /// line from the base to a point, from `clear_from` (m) on. Nearer points are only
+    /// forgotten with time: the sensors do not see there from O_B.
+    fn insert(&mut self, pose: Pose2, obstacles: &ObstacleSet, clear_from: f64) {
         let (c, s) = (pose.theta.cos(), pose.theta.sin());
         let centre = Self::world_cell(pose.x, pose.y);
         let half = (GRID_CELLS / 2) as i64 - 1;
+        let reach = half as f64 * GRID_CELL;
+        for p in obstacles.points() {
+            let (x, y) = (f64::from(p[0]), f64::from(p[1]));
+            let range = x.hypot(y);
+            let stop = range.min(reach) - 1.5 * GRID_CELL;
+            if stop <= clear_from {
+                continue;
+            }
+            let (ux, uy) = (c * x - s * y, s * x + c * y);
+            let (ux, uy) = (ux / range, uy / range);
+            let mut t = clear_from;
+            while t < stop {
+                let w = Self::world_cell(pose.x + t * ux, pose.y + t * uy);
+                let cell = &mut self.cells[Self::slot(w)];
+                if cell.step != self.step {
+                    cell.tag = EMPTY_CELL.tag;
+                }
+                t += 0.5 * GRID_CELL;
+            }
+        }
         for p in obstacles.points() {
             let (x, y) = (f64::from(p[0]), f64::from(p[1]));
             let (wx, wy) = (pose.x + c * x - s * y, pose.y + s * x + c * y);
@@ -382,6 +490,8 @@ struct Wavefront {
     occupied: Box<[bool]>,
     /// Cost to the target (m of path), being built.
     cost: Box<[f32]>,
+    /// Path cost per metre through each cell, from `dist` and `bias`.
+    step_cost: Box<[f32]>,
     /// Binary heap of cells keyed by `cost`, and each cell's slot in it.
     heap: Box<[u32]>,
     heap_len: usize,
@@ -407,17 +517,18 @@ impl Wavefront {
             phase: Phase::Idle,
             origin: [0, 0],
             target: [0.0, 0.0],
-            dist: vec![u16::MAX; n].into_boxed_slice(),
-            occupied: vec![false; n].into_boxed_slice(),
-            cost: vec![f32::INFINITY; n].into_boxed_slice(),
-            heap: vec![0; n].into_boxed_slice(),
+            dist: filled(u16::MAX, n),
+            occupied: filled(false, n),
+            cost: filled(f32::INFINITY, n),
+            step_cost: filled(1.0, n),
+            heap: filled(0, n),
             heap_len: 0,
-            slot: vec![u32::MAX; n].into_boxed_slice(),
-            bias: vec![false; n].into_boxed_slice(),
-            path: vec![[0, 0]; PATH_CAPACITY].into_boxed_slice(),
+            slot: filled(u32::MAX, n),
+            bias: filled(false, n),
+            path: filled([0, 0], PATH_CAPACITY),
             path_len: 0,
-            ready: vec![f32::INFINITY; n].into_boxed_slice(),
-            ready_dist: vec![u16::MAX; n].into_boxed_slice(),
+            ready: filled(f32::INFINITY, n),
+            ready_dist: filled(u16::MAX, n),
             ready_origin: [0, 0],
             ready_valid: false,
         }
@@ -432,7 +543,7 @@ impl Wavefront {
 
     /// One step of planning: starts a round from `pose`, `target` and the grid when idle,
     /// else advances the round by one phase or one budget of cells.
-    fn advance(&mut self, pose: Pose2, target: Pose2, map: &LocalMap) {
+    fn advance(&mut self, pose: Pose2, target: Pose2, map: &LocalMap, budget: usize) {
         match self.phase {
             Phase::Idle => self.start(pose, target, map),
             Phase::Forward => {
@@ -448,7 +559,7 @@ impl Wavefront {
                 self.phase = Phase::Expand;
             }
             Phase::Expand => {
-                if self.expand(PLAN_BUDGET) {
+                if self.expand(budget) {
                     std::mem::swap(&mut self.cost, &mut self.ready);
                     std::mem::swap(&mut self.dist, &mut self.ready_dist);
                     self.ready_origin = self.origin;
@@ -576,6 +687,9 @@ impl Wavefront {
                 }
             }
         }
+        for i in 0..GRID_CELLS * GRID_CELLS {
+            self.step_cost[i] = self.cell_cost(i);
+        }
         let [tx, ty] = self.target;
         if let Some(i) = Self::cell(self.origin, tx, ty) {
             if !self.occupied[i] {
@@ -608,7 +722,7 @@ impl Wavefront {
                 return true;
             };
             let (ux, uy) = ((u % GRID_CELLS) as i32, (u / GRID_CELLS) as i32);
-            let ku = self.cell_cost(u);
+            let ku = self.step_cost[u];
             for (dx, dy, len) in NEIGHBOURS {
                 let (vx, vy) = (ux + dx, uy + dy);
                 if vx < 0 || vy < 0 || vx >= n || vy >= n {
@@ -618,7 +732,7 @@ impl Wavefront {
                 if self.occupied[v] {
                     continue;
                 }
-                let c = self.cost[u] + len * GRID_CELL as f32 * 0.5 * (ku + self.cell_cost(v));
+                let c = self.cost[u] + len * GRID_CELL as f32 * 0.5 * (ku + self.step_cost[v]);
                 if c < self.cost[v] {
                     self.cost[v] = c;
                     self.push(v);
@@ -666,7 +780,8 @@ impl Wavefront {
                     break;
                 }
                 if child + 1 < self.heap_len
-                    && self.cost[self.heap[child + 1] as usize] < self.cost[self.heap[child] as usize]
+                    && self.cost[self.heap[child + 1] as usize]
+                        < self.cost[self.heap[child] as usize]
                 {
                     child += 1;
                 }
@@ -733,7 +848,10 @@ impl Wavefront {
     fn interpolate(&self, field: impl Fn(usize) -> f64, x: f64, y: f64) -> Option<f64> {
         let (gx, gy) = (x / GRID_CELL - 0.5, y / GRID_CELL - 0.5);
         let (fx, fy) = (gx.floor(), gy.floor());
-        let (cx, cy) = (fx as i64 - self.ready_origin[0], fy as i64 - self.ready_origin[1]);
+        let (cx, cy) = (
+            fx as i64 - self.ready_origin[0],
+            fy as i64 - self.ready_origin[1],
+        );
         let n = GRID_CELLS as i64;
         if cx < 0 || cy < 0 || cx + 1 >= n || cy + 1 >= n {
             return None;
@@ -758,17 +876,235 @@ impl Wavefront {
             return None;
         }
         self.interpolate(|i| f64::from(self.ready[i]), x, y)
-            .or_else(|| {
-                Self::cell(self.ready_origin, x, y).map(|i| f64::from(self.ready[i]))
-            })
+            .or_else(|| Self::cell(self.ready_origin, x, y).map(|i| f64::from(self.ready[i])))
             .filter(|c| c.is_finite())
     }
 
-    /// Distance from (x, y) (R_A) to the nearest obstacle point of the plan's snapshot (m).
+    /// Distance from (x, y) (R_A) to the nearest obstacle point of the plan's snapshot (m),
+    /// interpolated bilinearly; +∞ off the grid.
     fn clearance_at(&self, x: f64, y: f64) -> f64 {
-        let scale = GRID_CELL / f64::from(CHAMFER_STRAIGHT);
-        self.interpolate(|i| f64::from(self.ready_dist[i]) * scale, x, y)
-            .unwrap_or(f64::INFINITY)
+        let gx = x / GRID_CELL - 0.5 - self.ready_origin[0] as f64;
+        let gy = y / GRID_CELL - 0.5 - self.ready_origin[1] as f64;
+        let last = (GRID_CELLS - 1) as f64;
+        if !(gx >= 0.0 && gy >= 0.0 && gx < last && gy < last) {
+            return f64::INFINITY;
+        }
+        // Truncation is the floor here: both are positive.
+        let (cx, cy) = (gx as usize, gy as usize);
+        let (a, b) = (gx - cx as f64, gy - cy as f64);
+        let i = cy * GRID_CELLS + cx;
+        let d = &self.ready_dist;
+        let v = |k: usize| f64::from(d[k]);
+        let low = v(i) + a * (v(i + 1) - v(i));
+        let high = v(i + GRID_CELLS) + a * (v(i + GRID_CELLS + 1) - v(i + GRID_CELLS));
+        (low + b * (high - low)) * (GRID_CELL / f64::from(CHAMFER_STRAIGHT))
+    }
+}
+
+/// A node of the local search: a pose (R_A), its cost from the start, its cost plus the
+/// navigation function, and its parent.
+#[derive(Debug, Clone, Copy, Default)]
+struct Node {
+    x: f32,
+    y: f32,
+    theta: f32,
+    g: f32,
+    f: f32,
+    parent: u16,
+}
+
+/// The local search: a hybrid A* (Dolgov et al. 2008) over (x, y, θ) from the base, with
+/// short arcs and turns in place as moves, the whole outline checked on the distance field
+/// at each move, and the navigation function as its heuristic. It finds the way that a
+/// long outline needs, such as lining up before a narrow passage, which the navigation
+/// function (for a disc) cannot. Runs [`SEARCH_BUDGET`] expansions per step.
+#[derive(Debug, Clone)]
+struct LocalSearch {
+    nodes: Box<[Node]>,
+    count: usize,
+    heap: Box<[u16]>,
+    heap_len: usize,
+    /// Per closed-set key: the search that last reached it, and its node.
+    stamp: Box<[u32]>,
+    node_of: Box<[u16]>,
+    generation: u32,
+    origin: [i64; 2],
+    active: bool,
+    goal_cost: f64,
+    best: usize,
+    best_h: f64,
+    /// The last path found (R_A), and the index the base is at.
+    path: Box<[Pose2]>,
+    path_len: usize,
+    follow: usize,
+    /// Cells of the window near the previous path: moves there cost less (hysteresis).
+    corridor: Box<[bool]>,
+    start: [f64; 2],
+}
+
+impl LocalSearch {
+    fn new() -> Self {
+        let keys = SEARCH_SIDE * SEARCH_SIDE * SEARCH_HEADINGS;
+        Self {
+            nodes: filled(Node::default(), SEARCH_NODES),
+            count: 0,
+            heap: filled(0, SEARCH_NODES),
+            heap_len: 0,
+            stamp: filled(0, keys),
+            node_of: filled(0, keys),
+            generation: 0,
+            origin: [0, 0],
+            active: false,
+            goal_cost: 0.0,
+            best: 0,
+            best_h: f64::INFINITY,
+            path: filled(Pose2::default(), LOCAL_PATH),
+            path_len: 0,
+            follow: 0,
+            corridor: filled(false, SEARCH_SIDE * SEARCH_SIDE),
+            start: [0.0, 0.0],
+        }
+    }
+
+    /// Marks the window's cells within two cells of the current path.
+    fn mark_corridor(&mut self) {
+        self.corridor.fill(false);
+        let n = SEARCH_SIDE as i64;
+        for k in 0..self.path_len {
+            let p = self.path[k];
+            let cx = (p.x / SEARCH_CELL).floor() as i64 - self.origin[0];
+            let cy = (p.y / SEARCH_CELL).floor() as i64 - self.origin[1];
+            for dy in -2..=2 {
+                for dx in -2..=2 {
+                    let (x, y) = (cx + dx, cy + dy);
+                    if x >= 0 && y >= 0 && x < n && y < n {
+                        self.corridor[(y * n + x) as usize] = true;
+                    }
+                }
+            }
+        }
+    }
+
+    /// Whether (x, y) (R_A) lies near the previous path.
+    fn in_corridor(&self, x: f64, y: f64) -> bool {
+        let cx = (x / SEARCH_CELL).floor() as i64 - self.origin[0];
+        let cy = (y / SEARCH_CELL).floor() as i64 - self.origin[1];
+        let n = SEARCH_SIDE as i64;
+        cx >= 0 && cy >= 0 && cx < n && cy < n && self.corridor[(cy * n + cx) as usize]
+    }
+
+    fn reset(&mut self) {
+        self.active = false;
+        self.path_len = 0;
+        self.follow = 0;
+    }
+
+    /// Closed-set key of a pose, if inside the window.
+    fn key(&self, x: f64, y: f64, theta: f64) -> Option<usize> {
+        let cx = (x / SEARCH_CELL).floor() as i64 - self.origin[0];
+        let cy = (y / SEARCH_CELL).floor() as i64 - self.origin[1];
+        let n = SEARCH_SIDE as i64;
+        if cx < 0 || cy < 0 || cx >= n || cy >= n {
+            return None;
+        }
+        let h = (theta.rem_euclid(TAU) / TAU * SEARCH_HEADINGS as f64) as usize % SEARCH_HEADINGS;
+        Some(((cy * n + cx) as usize) * SEARCH_HEADINGS + h)
+    }
+
+    fn heap_push(&mut self, i: usize) {
+        let mut k = self.heap_len;
+        self.heap_len += 1;
+        while k > 0 {
+            let parent = (k - 1) / 2;
+            let p = self.heap[parent] as usize;
+            if self.nodes[p].f <= self.nodes[i].f {
+                break;
+            }
+            self.heap[k] = p as u16;
+            k = parent;
+        }
+        self.heap[k] = i as u16;
+    }
+
+    fn heap_pop(&mut self) -> Option<usize> {
+        if self.heap_len == 0 {
+            return None;
+        }
+        let top = self.heap[0] as usize;
+        self.heap_len -= 1;
+        if self.heap_len > 0 {
+            let last = self.heap[self.heap_len] as usize;
+            let mut k = 0;
+            loop {
+                let mut child = 2 * k + 1;
+                if child >= self.heap_len {
+                    break;
+                }
+                if child + 1 < self.heap_len
+                    && self.nodes[self.heap[child + 1] as usize].f
+                        < self.nodes[self.heap[child] as usize].f
+                {
+                    child += 1;
+                }
+                let c = self.heap[child] as usize;
+                if self.nodes[c].f >= self.nodes[last].f {
+                    break;
+                }
+                self.heap[k] = c as u16;
+                k = child;
+            }
+            self.heap[k] = last as u16;
+        }
+        Some(top)
+    }
+
+    /// Adds a node unless its key holds a cheaper one; returns false when full.
+    fn add(&mut self, node: Node) -> bool {
+        let Some(key) = self.key(f64::from(node.x), f64::from(node.y), f64::from(node.theta))
+        else {
+            return true;
+        };
+        if self.stamp[key] == self.generation && self.nodes[self.node_of[key] as usize].g <= node.g
+        {
+            return true;
+        }
+        if self.count >= self.nodes.len() {
+            return false;
+        }
+        let i = self.count;
+        self.count += 1;
+        self.nodes[i] = node;
+        self.stamp[key] = self.generation;
+        self.node_of[key] = i as u16;
+        self.heap_push(i);
+        true
+    }
+
+    /// Ends the search at node `goal`: its path becomes the local path.
+    fn finish(&mut self, goal: usize) {
+        self.active = false;
+        let mut n = 1;
+        let mut i = goal;
+        while i != 0 && n < SEARCH_NODES {
+            i = self.nodes[i].parent as usize;
+            n += 1;
+        }
+        let skip = n.saturating_sub(LOCAL_PATH);
+        let len = n - skip;
+        let mut i = goal;
+        for k in (0..n).rev() {
+            if k < len {
+                let node = self.nodes[i];
+                self.path[k] = Pose2 {
+                    x: f64::from(node.x),
+                    y: f64::from(node.y),
+                    theta: f64::from(node.theta),
+                };
+            }
+            i = self.nodes[i].parent as usize;
+        }
+        self.path_len = if len >= 2 { len } else { 0 };
+        self.follow = 0;
     }
 }
 
@@ -823,6 +1159,10 @@ pub struct Navigator {
     /// Check points on the outline (R_B).
     outline: [[f64; 2]; OUTLINE_POINTS],
     outline_len: usize,
+    /// Discs that cover the outline: centres on the x axis of R_B, and radius (m).
+    discs: [f64; DISCS],
+    discs_len: usize,
+    disc_radius: f64,
     /// Points within reach of a sweep (R_B), seen and remembered, filled at each step.
     near: Box<[[f64; 2]]>,
     near_len: usize,
@@ -830,6 +1170,8 @@ pub struct Navigator {
     map: LocalMap,
     /// The navigation function the base follows.
     plan: Wavefront,
+    /// The local path along it, for the outline.
+    search: LocalSearch,
     /// Time since `new` (s).
     clock: f64,
     target: Option<Pose2>,
@@ -847,7 +1189,9 @@ impl Navigator {
     pub fn new(params: &NavigationParams, geometry: &BaseGeometry, safety: &SafetyLimits) -> Self {
         let margin = (HARD_MARGIN_FRACTION * safety.proximity_stop).min(params.clearance);
         let corner = geometry.outline_front.hypot(geometry.outline_half_width);
-        let reach_x = geometry.outline_front + params.lookahead.max(RAY_LENGTH) + margin;
+        // The working set holds a disc of reach: the lookahead is capped to keep it so.
+        let lookahead = params.lookahead.min(LOOKAHEAD_MAX);
+        let reach_x = geometry.outline_front + lookahead.max(RAY_LENGTH) + margin;
         let reach_y = geometry.outline_half_width + params.clearance.max(margin);
         let mut sectors = [(0.0, 1.0, 0.0); SECTORS];
         for (k, s) in sectors.iter_mut().enumerate() {
@@ -861,7 +1205,12 @@ impl Navigator {
         );
         let mut outline = [[0.0; 2]; OUTLINE_POINTS];
         let mut outline_len = 0;
-        for (a, b) in [([f, -w], [f, w]), ([f, w], [-r, w]), ([-r, w], [-r, -w]), ([-r, -w], [f, -w])] {
+        for (a, b) in [
+            ([f, -w], [f, w]),
+            ([f, w], [-r, w]),
+            ([-r, w], [-r, -w]),
+            ([-r, -w], [f, -w]),
+        ] {
             let length = (b[0] - a[0]).hypot(b[1] - a[1]);
             let n = ((length / OUTLINE_STEP).ceil() as usize).max(1);
             for k in 0..n {
@@ -872,6 +1221,15 @@ impl Navigator {
                 }
             }
         }
+        // Discs of radius w + 2 cm covering the outline: each covers 2·a of its length.
+        let disc_radius = w + 0.02;
+        let a = (disc_radius * disc_radius - w * w).sqrt();
+        let span = (f + r - 2.0 * a).max(0.0);
+        let discs_len = ((span / (2.0 * a)).ceil() as usize + 1).min(DISCS);
+        let mut discs = [0.0; DISCS];
+        for (k, d) in discs.iter_mut().enumerate().take(discs_len) {
+            *d = -r + a + span * k as f64 / (discs_len - 1).max(1) as f64;
+        }
         Self {
             position_tolerance: params.position_tolerance,
             heading_tolerance: params.heading_tolerance,
@@ -880,7 +1238,7 @@ impl Navigator {
             a_max: params.a_max,
             alpha_max: params.alpha_max,
             clearance: params.clearance,
-            lookahead: params.lookahead,
+            lookahead,
             front: f,
             rear: r,
             half_width: w,
@@ -889,16 +1247,20 @@ impl Navigator {
             proximity_stop: safety.proximity_stop,
             proximity_slow: safety.proximity_slow.max(safety.proximity_stop),
             margin,
-            commit: COMMIT_FRACTION * params.lookahead,
+            commit: COMMIT_FRACTION * lookahead,
             corner: corner.max(geometry.outline_rear.hypot(w)),
             near_radius_sq: (reach_x * reach_x + reach_y * reach_y).max(corner * corner),
             sectors,
             outline,
             outline_len,
-            near: vec![[0.0, 0.0]; NEAR_CAPACITY].into_boxed_slice(),
+            discs,
+            discs_len,
+            disc_radius,
+            near: filled([0.0, 0.0], NEAR_CAPACITY),
             near_len: 0,
             map: LocalMap::new(),
             plan: Wavefront::new(w + 0.5 * margin, w + params.clearance),
+            search: LocalSearch::new(),
             clock: 0.0,
             target: None,
             state: NavState::Driving,
@@ -915,6 +1277,7 @@ impl Navigator {
     /// acceleration limits. A new target passed to [`step`](Self::step) resets by itself.
     pub fn reset(&mut self) {
         self.plan.reset();
+        self.search.reset();
         self.target = None;
         self.state = NavState::Driving;
         self.previous = None;
@@ -965,12 +1328,18 @@ impl Navigator {
         self.clock += dt;
         self.map.now_ms = (self.clock * 1e3) as u64 as u32;
         self.map.step = self.map.step.wrapping_add(1);
-        self.map.insert(pose, obstacles);
+        self.map
+            .insert(pose, obstacles, self.corner + self.clearance);
         if self.state == NavState::Reached {
             return self.output(0.0, 0.0, dt);
         }
         self.collect_near(pose, obstacles);
-        self.plan.advance(pose, target, &self.map);
+        // The planners' work per step follows the period: the same work per second.
+        let share = (dt / BUDGET_PERIOD).clamp(0.2, 1.0);
+        let plan_budget = ((PLAN_BUDGET as f64 * share) as usize).max(1);
+        let search_budget = ((SEARCH_BUDGET as f64 * share) as usize).max(1);
+        self.plan.advance(pose, target, &self.map, plan_budget);
+        self.advance_search(pose, target, search_budget);
 
         let (c, s) = (pose.theta.cos(), pose.theta.sin());
         let (dx, dy) = (target.x - pose.x, target.y - pose.y);
@@ -1062,8 +1431,8 @@ impl Navigator {
         }
     }
 
-    /// Adds a point to the working set; beyond its capacity the farthest are lost, which
-    /// the disc's size makes impossible for the sets of [`OBSTACLE_CAPACITY`] points.
+    /// Adds a point to the working set (its capacity holds a full disc of reach; a point
+    /// beyond it would be dropped).
     fn keep(&mut self, p: [f64; 2]) {
         if self.near_len < self.near.len() {
             self.near[self.near_len] = p;
@@ -1153,7 +1522,11 @@ impl Navigator {
             }
             let rho = rho_sq.sqrt();
             let beta = p[1].atan2(p[0]);
-            let side = if rho <= w { FRAC_PI_2 } else { (w / rho).asin() };
+            let side = if rho <= w {
+                FRAC_PI_2
+            } else {
+                (w / rho).asin()
+            };
             let fore = if rho <= f { 0.0 } else { (f / rho).acos() };
             let aft = if rho <= r { 0.0 } else { (r / rho).acos() };
             let arcs = [
@@ -1184,6 +1557,15 @@ impl Navigator {
             return centre - self.corner; // the whole outline is that far at least
         }
         let (c, s) = (theta.cos(), theta.sin());
+        // The discs that cover the outline give a lower bound (2 cm short beside the
+        // outline, more ahead of and behind it): enough unless an obstacle is that close.
+        let mut bound = f64::INFINITY;
+        for d in &self.discs[..self.discs_len] {
+            bound = bound.min(self.plan.clearance_at(x + c * d, y + s * d) - self.disc_radius);
+        }
+        if bound >= self.margin {
+            return bound;
+        }
         let mut d = f64::INFINITY;
         for p in &self.outline[..self.outline_len] {
             let (wx, wy) = (x + c * p[0] - s * p[1], y + s * p[0] + c * p[1]);
@@ -1244,8 +1626,7 @@ impl Navigator {
         let mut on = 0.0;
         while on < EXTENSION {
             let next = on + ARC_STEP;
-            if self.outline_clearance(end.x + next * c, end.y + next * s, end.theta) < self.margin
-            {
+            if self.outline_clearance(end.x + next * c, end.y + next * s, end.theta) < self.margin {
                 break;
             }
             on = next;
@@ -1285,6 +1666,191 @@ impl Navigator {
         true
     }
 
+    /// One step of the local search: starts one from `pose` when none is under way (and a
+    /// navigation function is ready), else expands [`SEARCH_BUDGET`] nodes.
+    fn advance_search(&mut self, pose: Pose2, target: Pose2, budget: usize) {
+        if !self.plan.ready_valid {
+            return;
+        }
+        if !self.search.active {
+            let h = self.cost_to_go(pose.x, pose.y, target);
+            if !h.is_finite() {
+                return;
+            }
+            let sr = &mut self.search;
+            sr.generation = sr.generation.wrapping_add(1).max(1);
+            let half = (SEARCH_SIDE / 2) as i64;
+            sr.origin = [
+                (pose.x / SEARCH_CELL).floor() as i64 - half,
+                (pose.y / SEARCH_CELL).floor() as i64 - half,
+            ];
+            sr.mark_corridor();
+            sr.start = [pose.x, pose.y];
+            sr.count = 0;
+            sr.heap_len = 0;
+            sr.goal_cost = h - SEARCH_HORIZON;
+            sr.best = 0;
+            sr.best_h = h;
+            sr.active = true;
+            sr.add(Node {
+                x: pose.x as f32,
+                y: pose.y as f32,
+                theta: pose.theta as f32,
+                g: 0.0,
+                f: (SEARCH_GREED * h) as f32,
+                parent: 0,
+            });
+            return;
+        }
+        let m = self.margin;
+        for _ in 0..budget {
+            let Some(i) = self.search.heap_pop() else {
+                let best = self.search.best;
+                self.search.finish(best);
+                return;
+            };
+            let n = self.search.nodes[i];
+            let (x, y, th) = (f64::from(n.x), f64::from(n.y), f64::from(n.theta));
+            let h = f64::from(n.f - n.g) / SEARCH_GREED;
+            let away = (x - self.search.start[0]).hypot(y - self.search.start[1]);
+            if h <= self.search.goal_cost
+                || (away >= SEARCH_REACH && h <= self.search.goal_cost + 0.5 * SEARCH_HORIZON)
+                || (x - target.x).hypot(y - target.y) <= SEARCH_ARRIVAL
+            {
+                self.search.finish(i);
+                return;
+            }
+            if h < self.search.best_h {
+                self.search.best = i;
+                self.search.best_h = h;
+            }
+            let mut next: FixedVec<(Pose2, f64), 8> = FixedVec::new();
+            for kappa in SEARCH_CURVATURES {
+                let mut p = Pose2 { x, y, theta: th };
+                let mut clear = f64::INFINITY;
+                for _ in 0..2 {
+                    let ds = 0.5 * SEARCH_STEP;
+                    let mid = p.theta + 0.5 * kappa * ds;
+                    p = Pose2 {
+                        x: p.x + ds * mid.cos(),
+                        y: p.y + ds * mid.sin(),
+                        theta: p.theta + kappa * ds,
+                    };
+                    clear = clear.min(self.outline_clearance(p.x, p.y, p.theta));
+                }
+                if clear >= m {
+                    let pen = (1.0 - clear / self.clearance).max(0.0);
+                    let g = SEARCH_STEP * (1.0 + W_CLEARANCE * pen)
+                        + W_CURVE * kappa.abs() * SEARCH_STEP;
+                    let _ = next.push((p, g));
+                }
+            }
+            for sign in [1.0, -1.0] {
+                let free = (1..=3).all(|k| {
+                    let t = th + sign * SEARCH_TURN * f64::from(k) / 3.0;
+                    self.outline_clearance(x, y, t) >= m
+                });
+                if free {
+                    let p = Pose2 {
+                        x,
+                        y,
+                        theta: th + sign * SEARCH_TURN,
+                    };
+                    let _ = next.push((p, W_TURN * SEARCH_TURN));
+                }
+            }
+            for (p, step) in next {
+                let h = self.cost_to_go(p.x, p.y, target);
+                if !h.is_finite() {
+                    continue;
+                }
+                let keep = if self.search.in_corridor(p.x, p.y) {
+                    SEARCH_KEEP
+                } else {
+                    1.0
+                };
+                let g = n.g + (step * keep) as f32;
+                let node = Node {
+                    x: p.x as f32,
+                    y: p.y as f32,
+                    theta: wrap_angle(p.theta) as f32,
+                    g,
+                    f: g + (SEARCH_GREED * h) as f32,
+                    parent: i as u16,
+                };
+                if !self.search.add(node) {
+                    let best = self.search.best;
+                    self.search.finish(best);
+                    return;
+                }
+            }
+        }
+    }
+
+    /// Where the local path leads the base: a heading to turn to in place (R_B, `true`), or
+    /// a direction to drive towards (R_B, `false`), and the distance along the path to its
+    /// next turn in place (m; +∞ if none); `None` without a path to follow.
+    fn follow_path(&mut self, pose: Pose2) -> Option<(f64, bool, f64)> {
+        let sr = &mut self.search;
+        if sr.path_len < 2 {
+            return None;
+        }
+        let dist = |p: &Pose2| (p.x - pose.x).hypot(p.y - pose.y);
+        let same = |a: &Pose2, b: &Pose2| (a.x - b.x).hypot(a.y - b.y) < 0.01;
+        let end = sr.path_len.min(sr.follow + 20);
+        let (mut bi, mut bd) = (sr.follow, f64::INFINITY);
+        for k in sr.follow..end {
+            let d = dist(&sr.path[k]);
+            if d < bd {
+                (bi, bd) = (k, d);
+            }
+        }
+        if bd > FOLLOW_DEVIATION {
+            sr.path_len = 0;
+            return None;
+        }
+        sr.follow = bi;
+        // A turn in place on the path: the poses that follow at the same place.
+        let mut j = bi;
+        while j + 1 < sr.path_len && same(&sr.path[j + 1], &sr.path[bi]) {
+            j += 1;
+        }
+        if j > bi {
+            let e = wrap_angle(sr.path[j].theta - pose.theta);
+            if e.abs() > 0.05 {
+                return Some((e, true, 0.0));
+            }
+            sr.follow = j;
+        }
+        // The next turn in place, along the path.
+        let mut to_turn = bd;
+        let mut turn_found = false;
+        for k in sr.follow..sr.path_len - 1 {
+            if same(&sr.path[k], &sr.path[k + 1]) {
+                turn_found = true;
+                break;
+            }
+            let (a, b) = (&sr.path[k], &sr.path[k + 1]);
+            to_turn += (a.x - b.x).hypot(a.y - b.y);
+        }
+        let to_turn = if turn_found { to_turn } else { f64::INFINITY };
+        let mut k = sr.follow + 1;
+        while k + 1 < sr.path_len && dist(&sr.path[k]) < FOLLOW_AHEAD {
+            if same(&sr.path[k], &sr.path[k + 1]) {
+                break; // aim at the place of the next turn in place
+            }
+            k += 1;
+        }
+        let p = sr.path[k.min(sr.path_len - 1)];
+        let (c, s) = (pose.theta.cos(), pose.theta.sin());
+        let (dx, dy) = (p.x - pose.x, p.y - pose.y);
+        let (bx, by) = (c * dx + s * dy, -s * dx + c * dy);
+        if bx.hypot(by) < 1e-3 {
+            return None;
+        }
+        Some((by.atan2(bx), false, to_turn))
+    }
+
     /// Cost to the target from (x, y) (R_A): the navigation function, or the straight
     /// distance before the first plan (and off its grid).
     fn cost_to_go(&self, x: f64, y: f64, target: Pose2) -> f64 {
@@ -1309,6 +1875,14 @@ impl Navigator {
             .min((2.0 * alpha * room).sqrt())
             .min(self.wheel_v_max / self.half_track);
         w.copysign(e)
+    }
+
+    /// The yaw rate of a turn in place towards `e` (rad): none until the base has nearly
+    /// stopped, since turning while it still rolls sweeps the corners along an arc that
+    /// the rotation room does not cover.
+    fn turn_in_place(&self, e: f64, room: (f64, f64)) -> f64 {
+        let rolling = (1.0 - self.v.abs() / TURN_SPEED).clamp(0.0, 1.0);
+        self.steer(e, STEER_GAIN, room) * rolling
     }
 
     /// v limited by the wheels (after ω), the heading error and the stop at `distance`.
@@ -1336,11 +1910,9 @@ impl Navigator {
         } else {
             0.0
         };
-        if let Some(d) = target {
-            if d <= free {
-                reach = reach.max(d);
-                slow = self.v_max;
-            }
+        if let Some(d) = target.filter(|&d| d <= free) {
+            reach = reach.max(d);
+            slow = self.v_max;
         }
         slow.min((2.0 * PLAN_FRACTION * self.a_max * reach.max(0.0)).sqrt())
     }
@@ -1365,8 +1937,52 @@ impl Navigator {
         if ahead.overlap {
             return self.hold(dt);
         }
+        // Near the target, in sight: straight to it.
+        if distance <= 2.0 * SEARCH_ARRIVAL {
+            let (c, s) = (phi_target.cos(), phi_target.sin());
+            let turnable = (phi_target >= 0.0 && room.0 >= phi_target)
+                || (phi_target < 0.0 && room.1 >= -phi_target);
+            let sw = self.sweep(c, s, commit);
+            if turnable && !sw.overlap && sw.free >= distance {
+                self.stalled = 0.0;
+                self.state = NavState::Driving;
+                self.previous = Some(Choice::Direction(pose.theta + phi_target));
+                let omega = self.steer(phi_target, STEER_GAIN, room);
+                let v = self
+                    .speed_limit(phi_target, omega, distance)
+                    .min(self.obstacle_limit(ahead.free, Some(distance)));
+                return self.output(v, omega, dt);
+            }
+        }
+        let follow = if distance > SEARCH_ARRIVAL {
+            self.follow_path(pose)
+        } else {
+            None
+        };
+        if let Some((phi, turn, to_turn)) = follow {
+            let (c, s) = (phi.cos(), phi.sin());
+            let turnable = (phi >= 0.0 && room.0 >= phi) || (phi < 0.0 && room.1 >= -phi);
+            let sw = self.sweep(c, s, commit);
+            if turnable && !sw.overlap && (turn || sw.free >= needed.min(FOLLOW_AHEAD)) {
+                self.stalled = 0.0;
+                self.state = NavState::Driving;
+                self.previous = Some(Choice::Direction(pose.theta + phi));
+                let (v, omega) = if turn {
+                    (0.0, self.turn_in_place(phi, room))
+                } else {
+                    let omega = self.steer(phi, STEER_GAIN, room);
+                    let v = self
+                        .speed_limit(phi, omega, distance.min(to_turn))
+                        .min(self.obstacle_limit(ahead.free, None));
+                    (v, omega)
+                };
+                return self.output(v, omega, dt);
+            }
+            self.search.path_len = 0;
+        }
         let clearance_cost = |clear: f64| W_CLEARANCE * (1.0 - clear / self.clearance).max(0.0);
         let mut table: FixedVec<(f64, Choice), CANDIDATES> = FixedVec::new();
+        let mut pending: FixedVec<(usize, Pose2), { SECTORS + 1 }> = FixedVec::new();
 
         // Directions: turn in place, then straight.
         for j in 0..=SECTORS {
@@ -1378,7 +1994,11 @@ impl Navigator {
             if (phi > 0.0 && room.0 < phi) || (phi < 0.0 && room.1 < -phi) {
                 continue;
             }
-            let sw = if j == 0 { ahead } else { self.sweep(c, s, commit) };
+            let sw = if j == 0 {
+                ahead
+            } else {
+                self.sweep(c, s, commit)
+            };
             if sw.overlap || sw.free < needed {
                 continue;
             }
@@ -1389,24 +2009,25 @@ impl Navigator {
             };
             let heading = pose.theta + phi;
             let (ex, ey) = (pose.x + run * heading.cos(), pose.y + run * heading.sin());
-            let mut cost = if j == SECTORS && run >= distance {
+            let at_target = j == SECTORS && run >= distance;
+            // The dead-end term is first counted in full; the way on is looked at later,
+            // only for the directions that could still win.
+            let mut cost = if at_target {
                 0.0
             } else {
+                self.cost_to_go(ex, ey, target) + W_DEAD_END
+            };
+            cost += W_TURN * phi.abs() + clearance_cost(sw.clear);
+            if let Some(Choice::Direction(h)) = self.previous {
+                cost += W_PREVIOUS_DIRECTION * wrap_angle(heading - h).abs();
+            }
+            if !at_target && self.plan.ready_valid && run >= RAY_LENGTH - 1e-9 {
                 let end = Pose2 {
                     x: ex,
                     y: ey,
                     theta: heading,
                 };
-                let on = if self.plan.ready_valid && run >= RAY_LENGTH - 1e-9 {
-                    self.way_on(end)
-                } else {
-                    0.0
-                };
-                self.cost_to_go(ex, ey, target) + W_DEAD_END * (1.0 - on / EXTENSION)
-            };
-            cost += W_TURN * phi.abs() + clearance_cost(sw.clear);
-            if let Some(Choice::Direction(h)) = self.previous {
-                cost += W_PREVIOUS_DIRECTION * wrap_angle(heading - h).abs();
+                let _ = pending.push((table.len(), end));
             }
             let _ = table.push((cost, Choice::Direction(heading)));
         }
@@ -1418,8 +2039,7 @@ impl Navigator {
         if self.plan.ready_valid {
             for k1 in CURVATURES {
                 for k2 in CURVATURES {
-                    let Some((free, end, clear, on)) = self.rollout(pose, k1, k2, length)
-                    else {
+                    let Some((free, end, clear, on)) = self.rollout(pose, k1, k2, length) else {
                         continue;
                     };
                     let dead_end = if length < ARC_FIRST + ARC_SECOND {
@@ -1455,17 +2075,17 @@ impl Navigator {
             let _ = table.push((cost, Choice::Back));
         }
 
-        #[cfg(test)]
-        if std::env::var("NAV_DEBUG").is_ok() {
-            let mut v: Vec<(f64, Choice)> = table.iter().copied().collect();
-            v.sort_by(|a, b| a.0.total_cmp(&b.0));
-            let top: Vec<String> = v.iter().take(6).map(|(c, ch)| match ch {
-                Choice::Direction(h) => format!("D{:.0}:{c:.2}", wrap_angle(h - pose.theta).to_degrees()),
-                Choice::Curve(a, b, f) => format!("C{a}/{b}/{f:.1}:{c:.2}"),
-                Choice::Back => format!("B:{c:.2}"),
-            }).collect();
-            eprintln!("SEL {:.3} {:.3} {:.1} v={:.2} | {}", pose.x, pose.y, pose.theta.to_degrees(), self.v, top.join(" "));
+        // The way on of the directions that can still win, best first.
+        let mut best = table.iter().map(|c| c.0).fold(f64::INFINITY, f64::min);
+        pending.sort_unstable_by(|a, b| table[a.0].0.total_cmp(&table[b.0].0));
+        for &(k, end) in &pending {
+            if table[k].0 - W_DEAD_END >= best {
+                break;
+            }
+            table[k].0 -= W_DEAD_END * self.way_on(end) / EXTENSION;
+            best = best.min(table[k].0);
         }
+
         // The best candidate whose motion the exact points confirm (directions were swept
         // exactly; trajectories were checked on the distance field).
         let mut choice = None;
@@ -1477,11 +2097,13 @@ impl Navigator {
                 break;
             };
             let c = table[k].1;
-            if let Choice::Curve(k1, k2, free) = c {
-                if !self.rollout_exact(k1, k2, length, free) {
-                    table[k].0 = f64::INFINITY;
-                    continue;
-                }
+            let refuted = match c {
+                Choice::Curve(k1, k2, free) => !self.rollout_exact(k1, k2, length, free),
+                _ => false,
+            };
+            if refuted {
+                table[k].0 = f64::INFINITY;
+                continue;
             }
             choice = Some(c);
             break;
@@ -1495,7 +2117,11 @@ impl Navigator {
         match choice {
             Choice::Direction(heading) => {
                 let phi = wrap_angle(heading - pose.theta);
-                let omega = self.steer(phi, STEER_GAIN, room);
+                let omega = if phi.abs() >= HEADING_ZERO_SPEED {
+                    self.turn_in_place(phi, room)
+                } else {
+                    self.steer(phi, STEER_GAIN, room)
+                };
                 let to_target = (phi == phi_target).then_some(distance);
                 let v = self
                     .speed_limit(phi, omega, distance)
@@ -1555,7 +2181,13 @@ impl Navigator {
         }
         // Remaining turn each way, and whether the swept corners allow it.
         let short = e.signum();
-        let angle = |sign: f64| if sign == short { e.abs() } else { TAU - e.abs() };
+        let angle = |sign: f64| {
+            if sign == short {
+                e.abs()
+            } else {
+                TAU - e.abs()
+            }
+        };
         let fits = |sign: f64| {
             let r = if sign > 0.0 { room.0 } else { room.1 };
             r >= angle(sign)
@@ -1783,8 +2415,9 @@ mod tests {
         let kb = kb();
         let world = world_at(0.0);
         let mut nav = navigator(&kb);
-        let mut set = ObstacleSet::new();
+        let (mut scan, mut set) = (ObstacleSet::new(), ObstacleSet::new());
         let mut pose = start;
+        let mut scan_pose = start;
         let mut out = Run {
             reached: None,
             pose,
@@ -1803,8 +2436,12 @@ mod tests {
         for k in 0..steps {
             let world = world_at(k as f64 * DT);
             if k % sense_every == 0 {
-                world.sense(&kb, pose, &mut set);
+                world.sense(&kb, pose, &mut scan);
+                scan_pose = pose;
             }
+            // Between scans, the last scan carried by odometry to the current pose.
+            set.clone_from(&scan);
+            set.carry(scan_pose, pose);
             let cmd = nav.step(pose, target, &set, DT);
             out.max_accel = out.max_accel.max((cmd.v - v).abs() / DT);
             out.max_alpha = out.max_alpha.max((cmd.omega - w).abs() / DT);
@@ -1830,27 +2467,11 @@ mod tests {
             if cmd.state == NavState::Reached && out.reached.is_none() {
                 out.reached = Some(k as f64 * DT);
             }
-            if let Some(t) = out.reached {
-                if k as f64 * DT > t + 0.5 {
-                    break;
-                }
+            if out.reached.is_some_and(|t| k as f64 * DT > t + 0.5) {
+                break;
             }
         }
         out.pose = pose;
-        if let Ok(dir) = std::env::var("NAV_TRACE") {
-            let name = format!(
-                "{dir}/{}.csv",
-                std::thread::current().name().unwrap_or("run")
-            );
-            let mut text = String::new();
-            for b in &world.boxes {
-                text += &format!("box,{},{},{},{}\n", b.x0, b.y0, b.x1, b.y1);
-            }
-            for p in &out.trace {
-                text += &format!("pose,{},{},{}\n", p.x, p.y, p.theta);
-            }
-            std::fs::write(name.replace("::", "_"), text).unwrap();
-        }
         out
     }
 
@@ -2044,5 +2665,197 @@ mod tests {
             r.min_clearance
         );
         assert_limits(&r);
+    }
+
+    #[test]
+    fn scans_at_the_sensor_rate_carried_by_odometry() {
+        // 25 Hz scans (every 8 cycles of 5 ms), carried to the current pose in between.
+        let world = World {
+            boxes: vec![
+                wall(-1.5, 1.2, 9.5, 1.3),
+                wall(-1.5, -1.3, 9.5, -1.2),
+                cbox(4.0, 0.0, 0.5, 0.5),
+            ],
+        };
+        let target = pose(8.0, 0.0, 0.0);
+        let r = run(&world, pose(0.0, 0.0, 0.0), target, 90.0, 8);
+        eprintln!("corridor, 25 Hz scans: {:?}", Summary(&r));
+        assert_reached(&r, target, 0.03);
+    }
+
+    #[test]
+    fn blocked_until_the_way_opens() {
+        // A dead-end corridor closed by a door that opens after 8 s.
+        let walls = vec![
+            wall(-1.6, 1.2, 9.5, 1.3),
+            wall(-1.6, -1.3, 9.5, -1.2),
+            wall(-1.6, -1.3, -1.5, 1.3),
+        ];
+        let mut closed = walls.clone();
+        closed.push(wall(3.0, -1.2, 3.2, 1.2));
+        let (open, closed) = (World { boxes: walls }, World { boxes: closed });
+        let target = pose(6.0, 0.0, 0.0);
+        let world_at = |t: f64| if t < 8.0 { &closed } else { &open };
+        let r = run_in(&world_at, pose(0.0, 0.0, 0.0), target, 60.0, 1);
+        eprintln!("door: {:?}", Summary(&r));
+        assert!(r.blocked > 1.0, "never reported Blocked: {:?}", Summary(&r));
+        // The closed door was never touched, and the base went on once it opened.
+        let before: f64 = r.trace[..(8.0 / DT) as usize]
+            .iter()
+            .map(|p| closed.clearance(&kb().base, *p))
+            .fold(f64::INFINITY, f64::min);
+        assert!(before > 0.06, "closest to the door {before}");
+        assert_reached(&r, target, 0.1);
+    }
+
+    #[test]
+    fn turns_in_place_the_long_way_round_an_obstacle() {
+        // At the target position, a box by the front-left corner: turning +90° the short
+        // way would hit it, −270° is free.
+        let world = World {
+            boxes: vec![wall(0.45, 0.45, 0.8, 0.8)],
+        };
+        let target = pose(0.0, 0.0, 90.0);
+        let r = run(&world, pose(0.0, 0.0, 0.0), target, 30.0, 1);
+        eprintln!("long way round: {:?}", Summary(&r));
+        assert_reached(&r, target, 0.06);
+        assert!(
+            r.trace.iter().any(|p| p.theta < -1.0),
+            "turned the short way"
+        );
+    }
+
+    #[test]
+    fn rotation_room_matches_a_brute_force_sweep() {
+        let kb = kb();
+        let mut nav = navigator(&kb);
+        let mut seed = 12345u64;
+        let mut rnd = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let (f, r, w, m) = (
+            kb.base.outline_front,
+            kb.base.outline_rear,
+            kb.base.outline_half_width,
+            nav.margin,
+        );
+        let inside = |x: f64, y: f64| x >= -r - m && x <= f + m && y.abs() <= w + m;
+        for _ in 0..300 {
+            let (x, y) = (2.0 * rnd() - 1.0, 2.0 * rnd() - 1.0);
+            if inside(x, y) {
+                continue;
+            }
+            nav.near[0] = [x, y];
+            nav.near_len = 1;
+            let (ccw, cw) = nav.rotation_room();
+            // Brute force: the first angle, in 0.1 mrad steps, at which the point enters.
+            let first = |sign: f64| {
+                (1..=62_832)
+                    .map(|k| f64::from(k) * 1e-4)
+                    .find(|t| {
+                        let a = -sign * t; // the point turns the other way in R_B
+                        inside(a.cos() * x - a.sin() * y, a.sin() * x + a.cos() * y)
+                    })
+                    .unwrap_or(TAU)
+            };
+            assert!(
+                (ccw - first(1.0)).abs() < 2e-4,
+                "({x}, {y}): ccw {ccw} vs {}",
+                first(1.0)
+            );
+            assert!(
+                (cw - first(-1.0)).abs() < 2e-4,
+                "({x}, {y}): cw {cw} vs {}",
+                first(-1.0)
+            );
+        }
+    }
+
+    #[test]
+    fn obstacle_set_capacity_and_distance() {
+        let g = kb().base;
+        let mut set = ObstacleSet::new();
+        assert_eq!(set.nearest_to_outline(&g), f64::INFINITY);
+        for k in 0..OBSTACLE_CAPACITY + 5 {
+            set.push(2.0 + k as f64 * 1e-3, 0.0);
+        }
+        assert_eq!(set.len(), OBSTACLE_CAPACITY);
+        assert_eq!(set.dropped(), 5);
+        assert!(!set.push(f64::NAN, 0.0));
+        assert_eq!(set.dropped(), 6);
+        set.clear();
+        assert!(set.is_empty() && set.dropped() == 0);
+        set.push(g.outline_front + 0.3, 0.0);
+        assert!((set.nearest_to_outline(&g) - 0.3).abs() < 1e-6);
+        set.push(0.0, -g.outline_half_width - 0.1);
+        assert!((set.nearest_to_outline(&g) - 0.1).abs() < 1e-6);
+        set.push(-g.outline_rear - 0.3, g.outline_half_width + 0.4);
+        assert!((set.nearest_to_outline(&g) - 0.1).abs() < 1e-6);
+        set.push(0.1, 0.1);
+        assert_eq!(set.nearest_to_outline(&g), 0.0);
+        // Carrying: the base moved 1 m forward and turned 90° left; a point 2 m ahead of
+        // the old pose is 1 m ahead of the new one and now on its right.
+        let mut set = ObstacleSet::new();
+        set.push(2.0, 0.0);
+        set.carry(pose(0.0, 0.0, 0.0), pose(1.0, 0.0, 90.0));
+        let p = set.points()[0];
+        assert!(
+            (f64::from(p[0])).abs() < 1e-6 && (f64::from(p[1]) + 1.0).abs() < 1e-6,
+            "{p:?}"
+        );
+    }
+
+    #[test]
+    fn inputs_that_are_not_finite_stop_the_base() {
+        let kb = kb();
+        let mut nav = navigator(&kb);
+        let set = ObstacleSet::new();
+        let target = pose(3.0, 0.0, 0.0);
+        let mut cmd = NavCommand::default();
+        for _ in 0..200 {
+            cmd = nav.step(pose(0.0, 0.0, 0.0), target, &set, DT);
+        }
+        assert!(cmd.v > 0.2, "{cmd:?}");
+        // A dt that is not positive repeats the last command.
+        assert_eq!(nav.step(pose(0.0, 0.0, 0.0), target, &set, 0.0), cmd);
+        assert_eq!(nav.step(pose(0.0, 0.0, 0.0), target, &set, f64::NAN), cmd);
+        // A NaN pose: Blocked, decelerating within a_max.
+        let bad = Pose2 {
+            x: f64::NAN,
+            ..Pose2::default()
+        };
+        let next = nav.step(bad, target, &set, DT);
+        assert_eq!(next.state, NavState::Blocked);
+        assert!(next.v < cmd.v && cmd.v - next.v <= kb.navigation.a_max * DT * (1.0 + 1e-9));
+    }
+
+    #[test]
+    fn a_new_target_restarts_and_sync_sets_the_reference() {
+        let kb = kb();
+        let mut nav = navigator(&kb);
+        let world = World { boxes: vec![] };
+        let first = run(&world, pose(0.0, 0.0, 0.0), pose(1.0, 0.0, 0.0), 30.0, 1);
+        assert_reached(&first, pose(1.0, 0.0, 0.0), f64::INFINITY);
+        // Reached is latched for a target; another target starts again.
+        let set = ObstacleSet::new();
+        let mut state = NavState::Driving;
+        for _ in 0..4000 {
+            state = nav
+                .step(pose(0.0, 0.0, 0.0), pose(0.0, 0.0, 0.0), &set, DT)
+                .state;
+        }
+        assert_eq!(state, NavState::Reached);
+        let cmd = nav.step(pose(0.0, 0.0, 0.0), pose(2.0, 0.0, 0.0), &set, DT);
+        assert_eq!(cmd.state, NavState::Driving);
+        // Taking over a moving base: the limits start from its velocity.
+        nav.sync_velocity(0.4, 0.0);
+        let cmd = nav.step(pose(0.0, 0.0, 0.0), pose(2.0, 0.0, 0.0), &set, DT);
+        assert!(
+            (cmd.v - 0.4).abs() <= kb.navigation.a_max * DT * (1.0 + 1e-9),
+            "{cmd:?}"
+        );
     }
 }

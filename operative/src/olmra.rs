@@ -20,6 +20,11 @@
 //!   limit): watchdog, STOP, ESTOP, a silent or faulted card, an obstacle within
 //!   `proximity_stop` in the direction of motion, the target reached. The base card and the
 //!   wheels then decelerate physically.
+//! - The navigator keeps its own velocity reference for its acceleration limits; it is set
+//!   from the wheel commands only when navigation takes over (a new target) and after the
+//!   wheels were stopped under it (an immediate stop, a card hold). Syncing it every cycle
+//!   would feed the proximity scaling back into it: scaled by s < 1 each cycle, the ramp
+//!   collapses to v ≈ s·a·dt/(1 − s) (about 1 cm/s) beside a wall instead of s·v.
 //! - The card's `WatchdogTripped` bit counts as a card fault, but the layer keeps sending
 //!   `Enable = 1` (with zero speed) outside ESTOP: that is what re-arms a tripped card.
 
@@ -83,6 +88,9 @@ pub struct Olmra {
     proximity_stop: bool,
     nearest: f64,
     wheel_cmd: (f64, f64),
+    /// The navigator's velocity reference must be set from the wheel commands before its
+    /// next step: it takes over (a new target) or the wheels were stopped under it.
+    nav_resync: bool,
     stop_now: bool,
     /// A target is paused because a card is silent or faulted: zero speed until it answers
     /// again, then navigation resumes (a transient stall must not abandon the target).
@@ -140,6 +148,7 @@ impl Olmra {
             proximity_stop: false,
             nearest: f64::INFINITY,
             wheel_cmd: (0.0, 0.0),
+            nav_resync: true,
             stop_now: false,
             card_hold: false,
             cycle: 0,
@@ -336,6 +345,7 @@ impl Olmra {
                 self.reached = false;
                 self.blocked = false;
                 self.navigator.reset();
+                self.nav_resync = true;
             }
             base_cmd::STOP => {
                 self.supervisor.stop();
@@ -361,7 +371,13 @@ impl Olmra {
     /// Obstacle points of this cycle (sonar belt and laser, R_B) and the nearest one.
     fn perceive(&mut self, now_ns: u64) {
         self.obstacles.clear();
-        sonar_points(&self.sonar_cfg, self.belt.ranges(), &mut self.obstacles);
+        let laser_fresh = !self.laser.stale(now_ns);
+        sonar_points(
+            &self.sonar_cfg,
+            self.belt.ranges(),
+            laser_fresh,
+            &mut self.obstacles,
+        );
         self.laser
             .points_into(self.odometry.pose(), now_ns, &mut self.obstacles);
         self.nearest = self.obstacles.nearest_to_outline(&self.geometry);
@@ -373,8 +389,11 @@ impl Olmra {
         let (v, omega) = match self.supervisor.mode() {
             mode::DIRECT => (self.cmd_v, self.cmd_omega),
             mode::TARGET if !self.reached && !self.card_hold => {
-                let (v0, w0) = self.body_command();
-                self.navigator.sync_velocity(v0, w0);
+                if self.nav_resync {
+                    let (v0, w0) = self.body_command();
+                    self.navigator.sync_velocity(v0, w0);
+                    self.nav_resync = false;
+                }
                 let nav = self.navigator.step(
                     self.odometry.pose(),
                     self.target,
@@ -439,6 +458,7 @@ impl Olmra {
             || self.reached;
         if immediate {
             self.wheel_cmd = (0.0, 0.0);
+            self.nav_resync = true;
             return;
         }
         let (dr, dl) = (wr - self.wheel_cmd.0, wl - self.wheel_cmd.1);

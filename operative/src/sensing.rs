@@ -22,7 +22,7 @@
 use crate::navigation::ObstacleSet;
 use rt_core::config::{BaseGeometry, LaserConfig, SafetyLimits, SonarConfig};
 use rt_core::frames::{LASER_MAX_BEAMS, SONAR_COUNT};
-use rt_core::odometry::Pose2;
+use rt_core::odometry::{Pose2, wrap_angle};
 
 /// A laser scan is stale after this many laser periods without a newer one.
 pub const LASER_STALE_PERIODS: f64 = 3.0;
@@ -88,19 +88,35 @@ impl SonarBelt {
     }
 }
 
-/// Adds the sonar obstacle points (R_B) of `ranges` to `out`.
-pub fn sonar_points(cfg: &SonarConfig, ranges: &[f32; SONAR_COUNT], out: &mut ObstacleSet) {
-    let half = 0.5 * cfg.cone;
+/// Sonar sensors whose axis is within this angle of the base's heading look where the
+/// front laser looks; while the laser is fresh their echoes are left to it.
+pub const SONAR_FRONT_SECTOR: f64 = std::f64::consts::FRAC_PI_4;
+
+/// Adds the sonar obstacle points (R_B) of `ranges` to `out`: one point per echo, on the
+/// sensor's axis at the measured range.
+///
+/// A sonar only tells that something lies somewhere in its cone at that range. Points
+/// spread over the whole cone at the nearest range invent obstacles: in a 2.4 m corridor
+/// the oblique sensors' cone edges put points up to 25 cm inside the walls and close the
+/// gaps the navigation needs. The axis point errs less (8 cm for a sensor 30° off the wall
+/// normal) and the obstacle memory of the navigation fills in. Where the laser sees (the
+/// front sector) and its scan is fresh, its exact points are used instead.
+pub fn sonar_points(
+    cfg: &SonarConfig,
+    ranges: &[f32; SONAR_COUNT],
+    laser_fresh: bool,
+    out: &mut ObstacleSet,
+) {
     for (s, &r) in cfg.sensors.iter().zip(ranges) {
         let r = f64::from(r);
-        if r >= cfg.range_max - NO_ECHO_MARGIN {
+        if r >= cfg.range_max - NO_ECHO_MARGIN || !r.is_finite() {
+            continue;
+        }
+        if laser_fresh && wrap_angle(s.heading).abs() <= SONAR_FRONT_SECTOR {
             continue;
         }
         let r = r.max(cfg.range_min);
-        for da in [-half, 0.0, half] {
-            let a = s.heading + da;
-            out.push(s.x + r * a.cos(), s.y + r * a.sin());
-        }
+        out.push(s.x + r * s.heading.cos(), s.y + r * s.heading.sin());
     }
 }
 
@@ -261,15 +277,29 @@ mod tests {
     }
 
     #[test]
-    fn sonar_echo_gives_three_points_no_echo_none() {
+    fn sonar_echo_gives_one_axis_point_and_the_front_is_left_to_a_fresh_laser() {
         let kb = KnowledgeBase::embedded();
         let mut ranges = [kb.sonar.range_max as f32; SONAR_COUNT];
         ranges[2] = 1.0; // front, heading 0, at x = 0.7
+        ranges[8] = 0.5; // left side, heading 90°, at (0.24, 0.34)
         let mut set = ObstacleSet::new();
-        sonar_points(&kb.sonar, &ranges, &mut set);
-        assert_eq!(set.len(), 3);
-        let mid = set.points()[1];
-        assert!((f64::from(mid[0]) - 1.7).abs() < 1e-6 && (f64::from(mid[1]) + 0.06).abs() < 1e-6);
+        sonar_points(&kb.sonar, &ranges, false, &mut set);
+        assert_eq!(set.len(), 2);
+        let p = set.points()[0];
+        assert!((f64::from(p[0]) - 1.7).abs() < 1e-6 && (f64::from(p[1]) + 0.06).abs() < 1e-6);
+        let p = set.points()[1];
+        assert!((f64::from(p[0]) - 0.24).abs() < 1e-6 && (f64::from(p[1]) - 0.84).abs() < 1e-6);
+        set.clear();
+        sonar_points(&kb.sonar, &ranges, true, &mut set);
+        assert_eq!(set.len(), 1, "the front echo is the laser's");
+        set.clear();
+        sonar_points(
+            &kb.sonar,
+            &[kb.sonar.range_max as f32; SONAR_COUNT],
+            false,
+            &mut set,
+        );
+        assert!(set.is_empty(), "no echo, no point");
     }
 
     #[test]

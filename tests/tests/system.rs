@@ -237,15 +237,15 @@ fn arm_reaches_joint_target_within_limits_in_every_published_state() {
     }
     let s = reached.expect("arm target reached within 60 s");
     assert!(frames > 100);
-    for k in 0..6 {
-        let e = (s.q[k] - q_target[k]).abs().to_degrees();
+    for (k, (q, t)) in s.q.iter().zip(&q_target).enumerate() {
+        let e = (q - t).abs().to_degrees();
         assert!(e < 0.2, "joint {} off by {e}°", k + 1);
     }
     std::thread::sleep(Duration::from_millis(200));
     let truth = wait_for::<PlantTruthTopic>(&truth_sub, Duration::from_secs(2), |_| true).unwrap();
     let truth = services::take_newest(&truth_sub).unwrap_or(truth);
-    for k in 0..6 {
-        let e = (truth.q[k] - q_target[k]).abs().to_degrees();
+    for (k, (q, t)) in truth.q.iter().zip(&q_target).enumerate() {
+        let e = (q - t).abs().to_degrees();
         assert!(e < 0.2, "plant joint {} off by {e}°", k + 1);
     }
     assert_eq!(truth.hard_stops, 0);
