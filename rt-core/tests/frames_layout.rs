@@ -21,11 +21,18 @@ fn documented() -> Vec<(String, usize, String)> {
 }
 
 fn check<T: ZeroCopySend>(name: &str, docs: &[(String, usize, String)]) {
-    let (_, size, tn) = docs.iter().find(|(n, _, _)| n == name).unwrap_or_else(|| panic!("{name} is not in docs/frames.md"));
+    let (_, size, tn) = docs
+        .iter()
+        .find(|(n, _, _)| n == name)
+        .unwrap_or_else(|| panic!("{name} is not in docs/frames.md"));
     assert_eq!(*size, size_of::<T>(), "{name}: documented size");
     assert_eq!(align_of::<T>(), 8, "{name}: alignment");
     // SAFETY: type_name only returns the static string given in the derive attribute.
-    assert_eq!(tn, unsafe { <T as ZeroCopySend>::type_name() }, "{name}: type name");
+    assert_eq!(
+        tn,
+        unsafe { <T as ZeroCopySend>::type_name() },
+        "{name}: type name"
+    );
 }
 
 #[test]
