@@ -11,7 +11,6 @@ use crate::geometry::{Obb, Vec2};
 use rt_core::config::BaseGeometry;
 use rt_core::odometry::{Pose2, wrap_angle};
 use serde::Deserialize;
-use std::fmt;
 use std::path::{Path, PathBuf};
 
 /// The worlds shipped with the simulator: (name, TOML text).
@@ -32,34 +31,9 @@ pub const MAX_OBSTACLES: usize = 512;
 /// Largest |x| or |y| of anything in a world (m).
 pub const MAX_COORD: f64 = 1000.0;
 
-/// Why a world file was refused: which file, which key, and why.
-#[derive(Debug, Clone, PartialEq)]
-pub struct WorldError {
-    /// The file (or `<embedded:NAME>`).
-    pub file: PathBuf,
-    /// The key, as a dotted TOML path (`box[2].size`); empty for a syntax error.
-    pub key: String,
-    /// What is wrong with it.
-    pub reason: String,
-}
-
-impl fmt::Display for WorldError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        if self.key.is_empty() {
-            write!(f, "{}: {}", self.file.display(), self.reason)
-        } else {
-            write!(
-                f,
-                "{}: key `{}`: {}",
-                self.file.display(),
-                self.key,
-                self.reason
-            )
-        }
-    }
-}
-
-impl std::error::Error for WorldError {}
+/// Why a world file was refused: which file, which key, and why (the knowledge base's
+/// error type: one shape for every configuration file).
+pub type WorldError = rt_core::config::ConfigError;
 
 /// A straight wall (SI).
 #[derive(Debug, Clone, PartialEq)]
