@@ -180,47 +180,24 @@ impl Console {
         &mut self,
         target: Pose2,
         timeout: Duration,
-        mut progress: impl FnMut(&BaseState),
+        progress: impl FnMut(&BaseState),
     ) -> Result<Outcome> {
         self.wait_for_state(true, Duration::from_secs(5))?;
-        let request_id = self.request_id();
-        let start = Instant::now();
-        let mut last_print = Instant::now();
-        let mut last_send: Option<Instant> = None;
-        loop {
-            self.poll();
-            let st = self.last_base.expect("waited for state");
-            let ours = st.request_id == request_id;
-            // Re-send until the layer echoes our request (a command can be lost while a
-            // subscriber connects).
-            if !ours && last_send.is_none_or(|t| t.elapsed() > Duration::from_millis(100)) {
+        self.follow(
+            timeout,
+            |c| c.last_base.map(|s| (s, s.request_id, s.flags, s.mode)),
+            |c, request_id| {
                 let cmd = BaseCommand {
-                    header: self.header(),
+                    header: c.header(),
                     kind: base_cmd::TARGET,
                     target: [target.x, target.y, target.theta],
                     request_id,
                     ..Default::default()
                 };
-                services::publish(&self.base_cmd, cmd)?;
-                last_send = Some(Instant::now());
-            }
-            if last_print.elapsed() > Duration::from_millis(500) {
-                progress(&st);
-                last_print = Instant::now();
-            }
-            if ours && st.flags & status::TARGET_REACHED != 0 {
-                progress(&st);
-                return Ok(Outcome::Reached);
-            }
-            if ours && (st.mode == mode::STOPPED || st.mode == mode::ESTOP) {
-                progress(&st);
-                return Ok(Outcome::Stopped);
-            }
-            if start.elapsed() > timeout {
-                return Ok(Outcome::Timeout);
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
+                services::publish(&c.base_cmd, cmd).context("publishing a base command")
+            },
+            progress,
+        )
     }
 
     /// Moves the arm to joint target `q` (rad) with velocities `v_max` (0 = configured).
@@ -229,38 +206,58 @@ impl Console {
         q: [f64; 6],
         v_max: [f64; 6],
         timeout: Duration,
-        mut progress: impl FnMut(&ArmState),
+        progress: impl FnMut(&ArmState),
     ) -> Result<Outcome> {
         self.wait_for_state(false, Duration::from_secs(5))?;
-        let request_id = self.request_id();
-        let start = Instant::now();
-        let mut last_print = Instant::now();
-        let mut last_send: Option<Instant> = None;
-        loop {
-            self.poll();
-            let st = self.last_arm.expect("waited for state");
-            let ours = st.request_id == request_id;
-            if !ours && last_send.is_none_or(|t| t.elapsed() > Duration::from_millis(100)) {
+        self.follow(
+            timeout,
+            |c| c.last_arm.map(|s| (s, s.request_id, s.flags, s.mode)),
+            |c, request_id| {
                 let cmd = ArmCommand {
-                    header: self.header(),
+                    header: c.header(),
                     kind: arm_cmd::TARGET,
                     q,
                     v_max,
                     request_id,
                     ..Default::default()
                 };
-                services::publish(&self.arm_cmd, cmd)?;
+                services::publish(&c.arm_cmd, cmd).context("publishing an arm command")
+            },
+            progress,
+        )
+    }
+
+    /// Sends a request (re-sent every 100 ms until the layer echoes its id: a command can
+    /// be lost while a subscriber connects) and follows the layer's state until it reports
+    /// the target reached, stops, or the timeout passes.
+    fn follow<S>(
+        &mut self,
+        timeout: Duration,
+        state: impl Fn(&Self) -> Option<(S, u64, u32, u32)>,
+        mut send: impl FnMut(&mut Self, u64) -> Result<()>,
+        mut progress: impl FnMut(&S),
+    ) -> Result<Outcome> {
+        let request_id = self.request_id();
+        let start = Instant::now();
+        let mut last_print = Instant::now();
+        let mut last_send: Option<Instant> = None;
+        loop {
+            self.poll();
+            let (st, id, flags, m) = state(self).context("no state received")?;
+            let ours = id == request_id;
+            if !ours && last_send.is_none_or(|t| t.elapsed() > Duration::from_millis(100)) {
+                send(self, request_id)?;
                 last_send = Some(Instant::now());
             }
             if last_print.elapsed() > Duration::from_millis(500) {
                 progress(&st);
                 last_print = Instant::now();
             }
-            if ours && st.flags & status::TARGET_REACHED != 0 {
+            if ours && flags & status::TARGET_REACHED != 0 {
                 progress(&st);
                 return Ok(Outcome::Reached);
             }
-            if ours && (st.mode == mode::STOPPED || st.mode == mode::ESTOP) {
+            if ours && (m == mode::STOPPED || m == mode::ESTOP) {
                 progress(&st);
                 return Ok(Outcome::Stopped);
             }
