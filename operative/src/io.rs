@@ -15,10 +15,10 @@
 
 use crate::supervision::COMMANDS_PER_CYCLE;
 use iceoryx2::node::Node;
-use rt_core::frames::{ArmCommand, ArmState, BaseCommand, BaseState, LaserScan, SonarRing};
+use rt_core::frames::{ArmCommand, ArmState, BaseCommand, BaseState, LaserScan, Report, SonarRing};
 use rt_core::services::{
-    self, ArmCommandTopic, ArmStateTopic, BaseCommandTopic, BaseStateTopic, Ipc, LaserTopic, Pub,
-    ServiceError, SonarTopic, Sub,
+    self, ArmCommandTopic, ArmReportTopic, ArmStateTopic, BaseCommandTopic, BaseReportTopic,
+    BaseStateTopic, Ipc, LaserTopic, Pub, ServiceError, SonarTopic, Sub,
 };
 
 /// What OLMRA exchanges besides CAN.
@@ -35,6 +35,8 @@ pub trait BaseIo {
     fn publish_state(&mut self, state: &BaseState);
     /// Publishes a complete sonar belt.
     fn publish_sonar(&mut self, ring: &SonarRing);
+    /// Publishes the report that ends a target request.
+    fn publish_report(&mut self, report: &Report);
 }
 
 /// What OLARA exchanges besides CAN.
@@ -43,6 +45,44 @@ pub trait ArmIo {
     fn next_command(&mut self) -> Option<ArmCommand>;
     /// Publishes the arm state of this cycle.
     fn publish_state(&mut self, state: &ArmState);
+    /// Publishes the report that ends a target request.
+    fn publish_report(&mut self, report: &Report);
+}
+
+/// Reports the memory implementations keep (the oldest is dropped when full).
+pub const MEMORY_REPORTS: usize = 16;
+
+/// The reports a memory implementation received, oldest first, and their count.
+#[derive(Debug, Clone, Default)]
+pub struct ReportLog {
+    reports: heapless::Deque<Report, MEMORY_REPORTS>,
+    total: u64,
+}
+
+impl ReportLog {
+    fn push(&mut self, report: &Report) {
+        push_overwrite(&mut self.reports, *report);
+        self.total += 1;
+    }
+
+    /// Takes the reports kept so far, oldest first.
+    pub fn take(&mut self) -> Vec<Report> {
+        let mut v = Vec::with_capacity(self.reports.len());
+        while let Some(r) = self.reports.pop_front() {
+            v.push(r);
+        }
+        v
+    }
+
+    /// The newest report kept, if any.
+    pub fn last(&self) -> Option<&Report> {
+        self.reports.back()
+    }
+
+    /// Reports published since start.
+    pub fn total(&self) -> u64 {
+        self.total
+    }
 }
 
 /// Capacity of the command queue of the memory implementations.
@@ -70,6 +110,8 @@ pub struct MemoryBaseIo {
     states: u64,
     sonar: SonarRing,
     sonars: u64,
+    /// The reports OLMRA published.
+    pub reports: ReportLog,
 }
 
 impl Default for MemoryBaseIo {
@@ -89,6 +131,7 @@ impl MemoryBaseIo {
             states: 0,
             sonar: SonarRing::default(),
             sonars: 0,
+            reports: ReportLog::default(),
         }
     }
 
@@ -151,6 +194,10 @@ impl BaseIo for MemoryBaseIo {
         self.sonar = *ring;
         self.sonars += 1;
     }
+
+    fn publish_report(&mut self, report: &Report) {
+        self.reports.push(report);
+    }
 }
 
 /// [`ArmIo`] in memory (see [`MemoryBaseIo`]).
@@ -158,6 +205,8 @@ pub struct MemoryArmIo {
     commands: heapless::Deque<ArmCommand, MEMORY_COMMANDS>,
     state: ArmState,
     states: u64,
+    /// The reports OLARA published.
+    pub reports: ReportLog,
 }
 
 impl Default for MemoryArmIo {
@@ -173,6 +222,7 @@ impl MemoryArmIo {
             commands: heapless::Deque::new(),
             state: ArmState::default(),
             states: 0,
+            reports: ReportLog::default(),
         }
     }
 
@@ -206,6 +256,10 @@ impl ArmIo for MemoryArmIo {
         self.state = *state;
         self.states += 1;
     }
+
+    fn publish_report(&mut self, report: &Report) {
+        self.reports.push(report);
+    }
 }
 
 /// [`BaseIo`] over iceoryx2: subscribes to the base command and laser topics, publishes
@@ -216,6 +270,7 @@ pub struct IceoryxBaseIo {
     laser: Sub<LaserScan>,
     state: Pub<BaseState>,
     sonar: Pub<SonarRing>,
+    report: Pub<Report>,
     published: u64,
     publish_errors: u64,
 }
@@ -228,6 +283,7 @@ impl IceoryxBaseIo {
             laser: services::subscriber::<LaserTopic>(node, robot)?,
             state: services::publisher::<BaseStateTopic>(node, robot)?,
             sonar: services::publisher::<SonarTopic>(node, robot)?,
+            report: services::publisher::<BaseReportTopic>(node, robot)?,
             published: 0,
             publish_errors: 0,
         })
@@ -276,12 +332,20 @@ impl BaseIo for IceoryxBaseIo {
             Err(_) => self.publish_errors += 1,
         }
     }
+
+    fn publish_report(&mut self, report: &Report) {
+        match services::publish(&self.report, *report) {
+            Ok(()) => self.published += 1,
+            Err(_) => self.publish_errors += 1,
+        }
+    }
 }
 
 /// [`ArmIo`] over iceoryx2 (see [`IceoryxBaseIo`]).
 pub struct IceoryxArmIo {
     commands: Sub<ArmCommand>,
     state: Pub<ArmState>,
+    report: Pub<Report>,
     published: u64,
     publish_errors: u64,
 }
@@ -292,6 +356,7 @@ impl IceoryxArmIo {
         Ok(Self {
             commands: services::subscriber::<ArmCommandTopic>(node, robot)?,
             state: services::publisher::<ArmStateTopic>(node, robot)?,
+            report: services::publisher::<ArmReportTopic>(node, robot)?,
             published: 0,
             publish_errors: 0,
         })
@@ -318,6 +383,13 @@ impl ArmIo for IceoryxArmIo {
 
     fn publish_state(&mut self, state: &ArmState) {
         match services::publish(&self.state, *state) {
+            Ok(()) => self.published += 1,
+            Err(_) => self.publish_errors += 1,
+        }
+    }
+
+    fn publish_report(&mut self, report: &Report) {
+        match services::publish(&self.report, *report) {
             Ok(()) => self.published += 1,
             Err(_) => self.publish_errors += 1,
         }

@@ -23,6 +23,7 @@ pub mod movement;
 pub mod navigation;
 pub mod olara;
 pub mod olmra;
+pub mod requests;
 pub mod run;
 pub mod sensing;
 pub mod supervision;

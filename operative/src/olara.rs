@@ -9,6 +9,10 @@
 //! allocates, locks or blocks; everything is allocated in [`Olara::new`].
 //!
 //! Choices made here:
+//! - Requests (see [`crate::requests`]): a TARGET is leased and may carry a deadline; it
+//!   ends with one report on `arm/report` (DONE when reached, TIMEOUT, REJECTED, ABORTED).
+//!   The same TARGET sent again renews the lease without planning again. A lost lease
+//!   holds the arm and sets [`status::LEASE_EXPIRED`] until the next motion command.
 //! - Target velocities V1..V6: 0 means the joint's configured maximum; a value above the
 //!   maximum is clamped to it (not rejected); a negative value is rejected.
 //! - Until both arm cards have reported a position, the setpoint is unknown: the layer sends
@@ -26,11 +30,14 @@
 use crate::counters::{CounterValues, LayerCounters};
 use crate::io::ArmIo;
 use crate::movement::{JointLimits, Joints, Movement, Progress};
+use crate::requests::{Arrival, RequestTracker};
 use crate::supervision::{COMMANDS_PER_CYCLE, CardMonitor, Rejection, Supervisor, all_finite};
 use rt_core::can::map::{self, ArmCard, ArmCmd, Message, gripper_cmd, msg};
 use rt_core::can::{CanBus, CanFrame, load::loop_divider};
 use rt_core::config::KnowledgeBase;
-use rt_core::frames::{ARM_JOINTS, ArmCommand, ArmState, Header, arm_cmd, gripper, mode, status};
+use rt_core::frames::{
+    ARM_JOINTS, ArmCommand, ArmState, Header, arm_cmd, detail, gripper, mode, outcome, status,
+};
 use std::sync::Arc;
 
 /// TARGET_REACHED tolerance on every joint: 0.1° (rad).
@@ -48,6 +55,8 @@ pub struct Olara {
     period_ns: u64,
     divider: u64,
     supervisor: Supervisor,
+    requests: RequestTracker,
+    lease_expired: bool,
     movement: Movement,
     limits: JointLimits,
     cards: [CardMonitor; 2],
@@ -98,6 +107,8 @@ impl Olara {
             period_ns,
             divider,
             supervisor: Supervisor::new(kb.safety.command_watchdog, kb.safety.command_max_age),
+            requests: RequestTracker::new(kb.agents.olara.id, kb.safety.target_lease),
+            lease_expired: false,
             movement: Movement::new(limits, dt, q0),
             limits,
             cards: [CardMonitor::new(card_period), CardMonitor::new(card_period)],
@@ -166,7 +177,7 @@ impl Olara {
             }
         }
         self.supervise(now_ns, cards_ok);
-        self.move_joints();
+        self.move_joints(now_ns);
         if self.stop_now || self.cycle.is_multiple_of(self.divider) {
             self.send(bus, self.initialized && !self.supervisor.estop_latched());
         }
@@ -247,8 +258,29 @@ impl Olara {
         ok
     }
 
+    /// Ends the running request with its report: the measured joints and their largest
+    /// distance from the target.
+    fn finish(&mut self, now_ns: u64, outcome: u32, why: u32) {
+        let t = self.movement.target();
+        let error = (0..ARM_JOINTS)
+            .map(|k| (self.q_meas[k] - t[k]).abs())
+            .fold(0.0, f64::max);
+        self.requests.end(now_ns, outcome, why, self.q_meas, error);
+    }
+
     /// The layer's check of a command's fields, then the supervisor's gate.
     fn command(&mut self, now_ns: u64, cmd: &ArmCommand, cards_ok: bool) {
+        let arrival = if cmd.kind == arm_cmd::TARGET {
+            self.requests.classify(&cmd.header, cmd.request_id)
+        } else {
+            Arrival::New
+        };
+        if arrival == Arrival::Ended {
+            return;
+        }
+        let renewal = arrival == Arrival::Renewal
+            && self.supervisor.mode() == mode::TARGET
+            && cmd.q == *self.movement.target();
         let ready = cards_ok && self.initialized;
         let (motion, validity) = match cmd.kind {
             arm_cmd::NONE => return,
@@ -260,7 +292,7 @@ impl Olara {
         };
         let mut verdict =
             validity.and_then(|()| self.supervisor.check(now_ns, &cmd.header, motion, ready));
-        if verdict.is_ok() && cmd.kind == arm_cmd::TARGET {
+        if verdict.is_ok() && cmd.kind == arm_cmd::TARGET && !renewal {
             let v = self.target_velocities(&cmd.v_max);
             self.target_v = v;
             verdict = self
@@ -270,28 +302,53 @@ impl Olara {
         }
         if let Err(r) = verdict {
             self.supervisor.reject(r);
+            if cmd.kind == arm_cmd::TARGET {
+                self.requests
+                    .rejected(now_ns, &cmd.header, cmd.request_id, cmd.kind, r);
+            }
             return;
         }
         self.supervisor.accept(&cmd.header);
+        if motion {
+            self.lease_expired = false;
+        }
         match cmd.kind {
+            arm_cmd::TARGET if arrival == Arrival::Renewal => {
+                // Same request: renew its lease; a changed target was planned above.
+                self.requests.renew(now_ns, &cmd.header);
+                if !renewal {
+                    self.supervisor.target();
+                    self.reached = false;
+                }
+            }
             arm_cmd::VELOCITY => {
+                self.finish(now_ns, outcome::ABORTED, detail::SUPERSEDED);
                 self.supervisor.direct(now_ns, cmd.header.stamp_ns);
                 self.qd_ref = cmd.qd;
                 self.request_id = cmd.request_id;
                 self.reached = false;
             }
             arm_cmd::TARGET => {
+                self.requests.start(
+                    now_ns,
+                    &cmd.header,
+                    cmd.request_id,
+                    cmd.kind,
+                    cmd.deadline_ns,
+                );
                 self.supervisor.target();
                 self.request_id = cmd.request_id;
                 self.reached = false;
             }
             arm_cmd::STOP => {
+                self.finish(now_ns, outcome::ABORTED, detail::STOPPED);
                 self.supervisor.stop();
                 self.movement.hold();
                 self.gripper_cmd = gripper_cmd::HOLD;
                 self.stop_now = true;
             }
             arm_cmd::ESTOP => {
+                self.finish(now_ns, outcome::ABORTED, detail::STOPPED);
                 self.supervisor.estop();
                 self.movement.hold();
                 self.gripper_cmd = gripper_cmd::HOLD;
@@ -345,6 +402,18 @@ impl Olara {
             self.movement.hold();
             self.stop_now = true;
         }
+        if let Some(why) = self.requests.expired(now_ns) {
+            let outcome = if why == detail::DEADLINE {
+                outcome::TIMEOUT
+            } else {
+                outcome::ABORTED
+            };
+            self.finish(now_ns, outcome, why);
+            self.supervisor.force_stop();
+            self.movement.hold();
+            self.lease_expired = why == detail::LEASE_EXPIRED;
+            self.stop_now = true;
+        }
         if !self.initialized && self.cards[0].heard() && self.cards[1].heard() {
             self.movement.reset_to(self.q_meas);
             self.initialized = true;
@@ -359,6 +428,7 @@ impl Olara {
             let (target, v) = (*self.movement.target(), self.target_v);
             self.movement.reset_to(self.q_meas);
             if self.movement.start_target(&target, &v).is_err() {
+                self.finish(now_ns, outcome::ABORTED, detail::NO_PROFILE);
                 self.supervisor.force_stop();
                 self.stop_now = true;
             }
@@ -376,7 +446,7 @@ impl Olara {
         }
     }
 
-    fn move_joints(&mut self) {
+    fn move_joints(&mut self, now_ns: u64) {
         self.at_limit = 0;
         match self.supervisor.mode() {
             mode::DIRECT => self.at_limit = self.movement.step_direct(&self.qd_ref),
@@ -385,6 +455,7 @@ impl Olara {
                 let progress = match self.movement.step_target() {
                     Ok(p) => p,
                     Err(_) => {
+                        self.finish(now_ns, outcome::ABORTED, detail::NO_PROFILE);
                         self.supervisor.force_stop();
                         self.stop_now = true;
                         return;
@@ -394,6 +465,9 @@ impl Olara {
                     let t = self.movement.target();
                     self.reached =
                         (0..ARM_JOINTS).all(|k| (self.q_meas[k] - t[k]).abs() < REACHED_TOLERANCE);
+                    if self.reached {
+                        self.finish(now_ns, outcome::DONE, detail::NONE);
+                    }
                 }
             }
             _ => self.movement.hold(),
@@ -446,6 +520,9 @@ impl Olara {
         if self.at_limit != 0 || self.hard_stop != 0 {
             flags |= status::AT_LIMIT;
         }
+        if self.lease_expired {
+            flags |= status::LEASE_EXPIRED;
+        }
         let seq = self.state.header.seq + 1;
         self.state = ArmState {
             header: Header::new(self.sender, seq, now_ns),
@@ -464,6 +541,7 @@ impl Olara {
             request_id: self.request_id,
         };
         io.publish_state(&self.state);
+        self.requests.drain(now_ns, |r| io.publish_report(r));
         self.values.rejected = self.supervisor.rejected();
         self.values.steps += 1;
         self.values.mode = mode;

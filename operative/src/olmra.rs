@@ -12,6 +12,10 @@
 //! locks or blocks; everything is allocated in [`Olmra::new`].
 //!
 //! Choices made here:
+//! - Requests (see [`crate::requests`]): a TARGET is leased and may carry a deadline; it
+//!   ends with one report on `base/report` (DONE, TIMEOUT, OBSTACLE after
+//!   [`BLOCKED_GIVE_UP`] s without a free direction, REJECTED, ABORTED). A lost lease
+//!   stops the base and sets [`status::LEASE_EXPIRED`] until the next motion command.
 //! - TARGET: when the navigation reports the target reached, [`status::TARGET_REACHED`] is
 //!   set and the mode stays TARGET at zero velocity, holding the target and its request id,
 //!   until the next command. The speed limit of a target command: 0 means
@@ -31,12 +35,15 @@
 use crate::counters::{CounterValues, LayerCounters};
 use crate::io::BaseIo;
 use crate::navigation::{NavState, Navigator, ObstacleSet};
+use crate::requests::{Arrival, RequestTracker};
 use crate::sensing::{LaserMemory, SonarBelt, proximity, sonar_points};
 use crate::supervision::{COMMANDS_PER_CYCLE, CardMonitor, Rejection, Supervisor, all_finite};
 use rt_core::can::map::{self, BaseCmd, Message, msg};
 use rt_core::can::{CanBus, load::loop_divider};
 use rt_core::config::{BaseGeometry, KnowledgeBase, LaserConfig, SafetyLimits, SonarConfig};
-use rt_core::frames::{BaseCommand, BaseState, Header, SonarRing, base_cmd, mode, status};
+use rt_core::frames::{
+    BaseCommand, BaseState, Header, SonarRing, base_cmd, detail, mode, outcome, status,
+};
 use rt_core::odometry::{Odometry, Pose2, wrap_angle};
 use std::f64::consts::TAU;
 use std::sync::Arc;
@@ -54,6 +61,10 @@ pub const ENCODER_JUMP_FACTOR: f64 = 3.0;
 /// counter reset (this VM stalls for up to ~100 ms).
 pub const ENCODER_STALL_TOLERANCE: f64 = 0.25;
 
+/// A target whose way stays blocked (no free direction) for this long ends with outcome
+/// OBSTACLE and the base stops (s).
+pub const BLOCKED_GIVE_UP: f64 = 10.0;
+
 /// The operative layer of the mobile base.
 pub struct Olmra {
     sender: u32,
@@ -68,6 +79,9 @@ pub struct Olmra {
     omega_max: f64,
     rad_per_tick: f64,
     supervisor: Supervisor,
+    requests: RequestTracker,
+    lease_expired: bool,
+    blocked_since_ns: Option<u64>,
     card: CardMonitor,
     status_fault: bool,
     odometry: Odometry,
@@ -128,6 +142,9 @@ impl Olmra {
             omega_max: kb.navigation.omega_max,
             rad_per_tick: TAU / f64::from(kb.base.encoder_ticks_per_rev.max(1)),
             supervisor: Supervisor::new(kb.safety.command_watchdog, kb.safety.command_max_age),
+            requests: RequestTracker::new(kb.agents.olmra.id, kb.safety.target_lease),
+            lease_expired: false,
+            blocked_since_ns: None,
             card: CardMonitor::new(divider * period_ns),
             status_fault: false,
             odometry: Odometry::new(&kb.base, initial),
@@ -217,6 +234,9 @@ impl Olmra {
         if self.supervisor.tick(now_ns) {
             self.stop_now = true;
         }
+        if let Some(why) = self.requests.expired(now_ns) {
+            self.end_target(now_ns, why);
+        }
         let hold = !cards_ok && self.supervisor.mode() == mode::TARGET;
         if hold && !self.card_hold {
             self.stop_now = true;
@@ -227,7 +247,7 @@ impl Olmra {
             self.stop_now = true;
         }
         self.perceive(now_ns);
-        let (v, omega) = self.motion();
+        let (v, omega) = self.motion(now_ns);
         self.wheels(v, omega);
         if self.stop_now || self.cycle.is_multiple_of(self.divider) {
             self.send(bus, !self.supervisor.estop_latched());
@@ -304,8 +324,40 @@ impl Olmra {
         !self.card.silent(now_ns) && !self.card.fault()
     }
 
+    /// Ends the running target: lease expired (ABORTED) or deadline passed (TIMEOUT), or
+    /// blocked for good (OBSTACLE); the base stops at once.
+    fn end_target(&mut self, now_ns: u64, why: u32) {
+        let outcome = match why {
+            detail::DEADLINE => outcome::TIMEOUT,
+            detail::BLOCKED => outcome::OBSTACLE,
+            _ => outcome::ABORTED,
+        };
+        self.finish(now_ns, outcome, why);
+        self.supervisor.force_stop();
+        self.lease_expired = why == detail::LEASE_EXPIRED;
+        self.stop_now = true;
+    }
+
+    /// Ends the running request with its report: the odometry pose and its distance
+    /// from the target.
+    fn finish(&mut self, now_ns: u64, outcome: u32, why: u32) {
+        let p = self.odometry.pose();
+        let error = (p.x - self.target.x).hypot(p.y - self.target.y);
+        let result = [p.x, p.y, p.theta, 0.0, 0.0, 0.0];
+        self.requests.end(now_ns, outcome, why, result, error);
+        self.blocked_since_ns = None;
+    }
+
     /// The layer's check of a command's fields, then the supervisor's gate.
     fn command(&mut self, now_ns: u64, cmd: &BaseCommand, cards_ok: bool) {
+        let arrival = if cmd.kind == base_cmd::TARGET {
+            self.requests.classify(&cmd.header, cmd.request_id)
+        } else {
+            Arrival::New
+        };
+        if arrival == Arrival::Ended {
+            return;
+        }
         let (motion, validity) = match cmd.kind {
             base_cmd::NONE => return,
             base_cmd::VELOCITY => (true, self.check_velocity(cmd.v, cmd.omega)),
@@ -313,15 +365,31 @@ impl Olmra {
             base_cmd::STOP | base_cmd::ESTOP | base_cmd::RESET => (false, Ok(())),
             k => (false, Err(Rejection::UnknownKind(k))),
         };
-        if self
+        if let Err(r) = self
             .supervisor
             .gate(now_ns, &cmd.header, motion, cards_ok, validity)
-            .is_err()
         {
+            if cmd.kind == base_cmd::TARGET {
+                self.requests
+                    .rejected(now_ns, &cmd.header, cmd.request_id, cmd.kind, r);
+            }
             return;
         }
+        if motion {
+            self.lease_expired = false;
+        }
         match cmd.kind {
+            base_cmd::TARGET if arrival == Arrival::Renewal => {
+                self.requests.renew(now_ns, &cmd.header);
+                let same = cmd.target[0] == self.target.x
+                    && cmd.target[1] == self.target.y
+                    && wrap_angle(cmd.target[2]) == self.target.theta;
+                if !same && self.supervisor.mode() == mode::TARGET {
+                    self.set_target(cmd);
+                }
+            }
             base_cmd::VELOCITY => {
+                self.finish(now_ns, outcome::ABORTED, detail::SUPERSEDED);
                 self.supervisor.direct(now_ns, cmd.header.stamp_ns);
                 self.cmd_v = cmd.v;
                 self.cmd_omega = cmd.omega;
@@ -330,34 +398,50 @@ impl Olmra {
                 self.blocked = false;
             }
             base_cmd::TARGET => {
+                self.requests.start(
+                    now_ns,
+                    &cmd.header,
+                    cmd.request_id,
+                    cmd.kind,
+                    cmd.deadline_ns,
+                );
                 self.supervisor.target();
-                self.target = Pose2 {
-                    x: cmd.target[0],
-                    y: cmd.target[1],
-                    theta: wrap_angle(cmd.target[2]),
-                };
-                self.target_speed = if cmd.max_speed > 0.0 {
-                    cmd.max_speed.min(self.v_max)
-                } else {
-                    self.v_max
-                };
-                self.request_id = cmd.request_id;
-                self.reached = false;
-                self.blocked = false;
-                self.navigator.reset();
-                self.nav_resync = true;
+                self.set_target(cmd);
             }
             base_cmd::STOP => {
+                self.finish(now_ns, outcome::ABORTED, detail::STOPPED);
                 self.supervisor.stop();
                 self.stop_now = true;
             }
             base_cmd::ESTOP => {
+                self.finish(now_ns, outcome::ABORTED, detail::STOPPED);
                 self.supervisor.estop();
                 self.stop_now = true;
             }
             base_cmd::RESET => self.supervisor.reset(),
             _ => {}
         }
+    }
+
+    /// Takes the target, speed limit and request id of an accepted TARGET command and
+    /// hands the target to the navigation.
+    fn set_target(&mut self, cmd: &BaseCommand) {
+        self.target = Pose2 {
+            x: cmd.target[0],
+            y: cmd.target[1],
+            theta: wrap_angle(cmd.target[2]),
+        };
+        self.target_speed = if cmd.max_speed > 0.0 {
+            cmd.max_speed.min(self.v_max)
+        } else {
+            self.v_max
+        };
+        self.request_id = cmd.request_id;
+        self.reached = false;
+        self.blocked = false;
+        self.blocked_since_ns = None;
+        self.navigator.reset();
+        self.nav_resync = true;
     }
 
     fn check_velocity(&self, v: f64, omega: f64) -> Result<(), Rejection> {
@@ -384,7 +468,7 @@ impl Olmra {
     }
 
     /// The requested body velocity of the mode, after the proximity rule.
-    fn motion(&mut self) -> (f64, f64) {
+    fn motion(&mut self, now_ns: u64) -> (f64, f64) {
         self.blocked = false;
         let (v, omega) = match self.supervisor.mode() {
             mode::DIRECT => (self.cmd_v, self.cmd_omega),
@@ -404,13 +488,21 @@ impl Olmra {
                     NavState::Reached => {
                         self.reached = true;
                         self.stop_now = true;
+                        self.finish(now_ns, outcome::DONE, detail::NONE);
                         (0.0, 0.0)
                     }
                     NavState::Blocked => {
                         self.blocked = true;
-                        (nav.v, nav.omega)
+                        let since = *self.blocked_since_ns.get_or_insert(now_ns);
+                        if now_ns.saturating_sub(since) as f64 * 1e-9 > BLOCKED_GIVE_UP {
+                            self.end_target(now_ns, detail::BLOCKED);
+                            (0.0, 0.0)
+                        } else {
+                            (nav.v, nav.omega)
+                        }
                     }
                     NavState::Driving | NavState::Turning => {
+                        self.blocked_since_ns = None;
                         let k = if nav.v.abs() > self.target_speed {
                             self.target_speed / nav.v.abs()
                         } else {
@@ -506,6 +598,9 @@ impl Olmra {
         if self.laser.stale(now_ns) {
             flags |= status::LASER_STALE;
         }
+        if self.lease_expired {
+            flags |= status::LEASE_EXPIRED;
+        }
         let seq = self.state.header.seq + 1;
         self.state = BaseState {
             header: Header::new(self.sender, seq, now_ns),
@@ -527,6 +622,7 @@ impl Olmra {
             request_id: self.request_id,
         };
         io.publish_state(&self.state);
+        self.requests.drain(now_ns, |r| io.publish_report(r));
         if self.ring_ready {
             self.ring_ready = false;
             self.ring.header = Header::new(self.sender, self.ring.header.seq + 1, now_ns);

@@ -400,10 +400,15 @@ fn base_in_every_mode(rig: &mut IoxBase, scan: &LaserScan) {
     let mut t = rig.command(base_cmd::TARGET);
     t.target = [2.0, 1.0, 0.3];
     rig.send(t);
-    for _ in 0..300 {
+    for i in 0..300 {
         let mut s = *scan;
         s.header.stamp_ns = rig.now;
         services::publish(&rig.laser, s).unwrap();
+        if i % 10 == 9 {
+            // Renew the lease, as a live requester does every 50 ms.
+            let header = rig.command(base_cmd::TARGET).header;
+            rig.send(BaseCommand { header, ..t });
+        }
         rig.step();
     }
     assert_eq!(rig.olmra.state().mode, mode::TARGET);
@@ -458,12 +463,12 @@ fn arm_in_every_mode(rig: &mut IoxArm, kb: &KnowledgeBase) {
         [0.0, 0.3, 0.0, 0.0, 0.0, 0.0],
     );
     rig.send(c);
-    rig.steps(300);
+    renewing(rig, c, 300);
     assert_eq!(rig.olara.state().mode, mode::TARGET);
     // Retarget mid-motion (a new Ruckig plan inside the cycle).
     let c = rig.target(l.q_min, [0.0; ARM_JOINTS]);
     rig.send(c);
-    rig.steps(300);
+    renewing(rig, c, 300);
     let c = rig.command(arm_cmd::GRIPPER_CLOSE);
     rig.send(c);
     let c = rig.command(arm_cmd::STOP);
@@ -487,6 +492,17 @@ fn arm_in_every_mode(rig: &mut IoxArm, kb: &KnowledgeBase) {
     rig.send(c);
     rig.steps(20);
     assert_eq!(rig.olara.state().mode, mode::STOPPED);
+}
+
+/// Runs `n` cycles renewing the target's lease every 25 cycles (50 ms), as PLARA does.
+fn renewing(rig: &mut IoxArm, target: ArmCommand, n: usize) {
+    for i in 0..n {
+        if i % 25 == 24 {
+            let header = rig.command(arm_cmd::TARGET).header;
+            rig.send(ArmCommand { header, ..target });
+        }
+        rig.step();
+    }
 }
 
 fn report(name: &str, m: &Meter) {

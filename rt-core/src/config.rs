@@ -223,6 +223,9 @@ pub struct SafetyLimits {
     pub command_max_age: f64,
     /// Each card's own watchdog (s).
     pub card_watchdog: f64,
+    /// A TARGET is leased: its requester renews it by sending it again (same
+    /// `request_id`); when no renewal came for this long the layer stops (s).
+    pub target_lease: f64,
     /// Stop distance between the base outline and an obstacle (m).
     pub proximity_stop: f64,
     /// Slow-down distance (m).
@@ -514,6 +517,7 @@ mod raw {
         command_watchdog_ms: f64,
         command_max_age_ms: f64,
         card_watchdog_ms: f64,
+        target_lease_ms: f64,
         proximity_stop_mm: f64,
         proximity_slow_mm: f64,
     }
@@ -832,6 +836,8 @@ mod raw {
                     10_000.0,
                 ) * 1e-3,
                 card_watchdog: v.positive("safety.card_watchdog_ms", sf.card_watchdog_ms, 10_000.0)
+                    * 1e-3,
+                target_lease: v.positive("safety.target_lease_ms", sf.target_lease_ms, 10_000.0)
                     * 1e-3,
                 proximity_stop: v.range(
                     "safety.proximity_stop_mm",

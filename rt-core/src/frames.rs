@@ -102,6 +102,8 @@ pub mod status {
     pub const AT_LIMIT: u32 = 1 << 7;
     /// The laser scan is missing or stale.
     pub const LASER_STALE: u32 = 1 << 8;
+    /// The lease of the current target expired (its requester stopped renewing it).
+    pub const LEASE_EXPIRED: u32 = 1 << 9;
 }
 
 /// Kinds of [`BaseCommand`].
@@ -212,8 +214,11 @@ pub struct BaseCommand {
     pub target: [f64; 3],
     /// Speed limit for TARGET (m/s); 0 means the configured maximum.
     pub max_speed: f64,
-    /// Request id, echoed in the state (0 if none).
+    /// Request id, echoed in the state and in the report that ends it (0 if none).
     pub request_id: u64,
+    /// TARGET: `CLOCK_MONOTONIC` time (ns) by which the target must be reached, else the
+    /// base stops and reports TIMEOUT; 0 means none (the lease still applies).
+    pub deadline_ns: u64,
 }
 
 /// State of the manipulator, published by OLARA every cycle.
@@ -268,8 +273,11 @@ pub struct ArmCommand {
     pub q: [f64; ARM_JOINTS],
     /// Per-joint velocities V1..V6 for TARGET (rad/s); 0 means the configured maximum.
     pub v_max: [f64; ARM_JOINTS],
-    /// Request id, echoed in the state (0 if none).
+    /// Request id, echoed in the state and in the report that ends it (0 if none).
     pub request_id: u64,
+    /// TARGET: `CLOCK_MONOTONIC` time (ns) by which the target must be reached, else the
+    /// arm stops and reports TIMEOUT; 0 means none (the lease still applies).
+    pub deadline_ns: u64,
 }
 
 /// One sweep of the front laser (stands in for the LMS serial link).
@@ -423,4 +431,167 @@ pub struct PlantTruth {
     pub gripper: u32,
     /// Plant time since start (ns).
     pub sim_time_ns: u64,
+}
+
+/// Kinds of [`Request`] (paper §6.3, §6.4 and §7.2: the requests between the agents).
+pub mod request {
+    /// Nothing (ignored).
+    pub const NONE: u32 = 0;
+    /// PLARA: Move Gripper(point): O_E to `target[0..3]` in `frame`, approach chosen by the
+    /// position-only IKM.
+    pub const MOVE_GRIPPER_POINT: u32 = 1;
+    /// PLARA: Move Gripper(pose): R_E to the row-major 4×4 `target` in `frame`.
+    pub const MOVE_GRIPPER_POSE: u32 = 2;
+    /// PLARA: the joints to `target[0..6]` (rad).
+    pub const MOVE_JOINTS: u32 = 3;
+    /// PLARA: open the gripper.
+    pub const GRIPPER_OPEN: u32 = 4;
+    /// PLARA: close the gripper.
+    pub const GRIPPER_CLOSE: u32 = 5;
+    /// PLMRA: base placement, a New Position from which the arm reaches `target[0..3]`
+    /// (R_A) with margin; drive there.
+    pub const PLACE_BASE: u32 = 10;
+    /// PLMRA: drive the base to (X_B, Y_B, θ_B) = `target[0..3]` in R_A.
+    pub const MOVE_BASE: u32 = 11;
+    /// Either: end request `id` (it reports ABORTED) and stop what it moves.
+    pub const CANCEL: u32 = 20;
+}
+
+/// Reference frames a [`Request`] target can be given in (paper §5.5).
+pub mod frame_ref {
+    /// R_A, the absolute frame on the floor.
+    pub const ABSOLUTE: u32 = 0;
+    /// R_B, the base frame (at the base pose when the request is accepted).
+    pub const BASE: u32 = 1;
+    /// R_M, the manipulator frame (at the base pose when the request is accepted).
+    pub const MANIPULATOR: u32 = 2;
+}
+
+/// Bits of [`Request::options`].
+pub mod request_option {
+    /// PLARA may ask PLMRA to move the base when the target is outside the workspace.
+    pub const ALLOW_BASE_MOVE: u32 = 1 << 0;
+}
+
+/// How a request ended: the outcome of its one [`Report`].
+pub mod outcome {
+    /// Not a report (never sent).
+    pub const NONE: u32 = 0;
+    /// Done: the target is reached (the result says where).
+    pub const DONE: u32 = 1;
+    /// The target is out of reach (from here, or from any base position).
+    pub const UNREACHABLE: u32 = 2;
+    /// The target is reachable only outside the joint limits.
+    pub const LIMIT: u32 = 3;
+    /// Obstacles block the target or the way to it.
+    pub const OBSTACLE: u32 = 4;
+    /// The deadline passed before the target was reached; the robot stopped.
+    pub const TIMEOUT: u32 = 5;
+    /// The request was refused without any motion (`detail` says why).
+    pub const REJECTED: u32 = 6;
+    /// The request ended before its target: cancelled, superseded, stopped, lease expired,
+    /// a peer lost (`detail` says which).
+    pub const ABORTED: u32 = 7;
+}
+
+/// Why a request was refused or ended: the `detail` of a [`Report`].
+pub mod detail {
+    /// Nothing to add.
+    pub const NONE: u32 = 0;
+    /// The kind code is unknown.
+    pub const UNKNOWN_KIND: u32 = 1;
+    /// A field is NaN or infinite.
+    pub const NOT_FINITE: u32 = 2;
+    /// A field is out of its range (joint limits for a joint target).
+    pub const OUT_OF_RANGE: u32 = 3;
+    /// The request is stale, stamped in the future, or its deadline has passed.
+    pub const STALE: u32 = 4;
+    /// The emergency stop is latched.
+    pub const ESTOP_LATCHED: u32 = 5;
+    /// A card is silent or faulted.
+    pub const CARD_NOT_READY: u32 = 6;
+    /// No motion profile to the target.
+    pub const NO_PROFILE: u32 = 7;
+    /// The requester stopped renewing the target's lease.
+    pub const LEASE_EXPIRED: u32 = 8;
+    /// Another command replaced it.
+    pub const SUPERSEDED: u32 = 9;
+    /// A STOP or ESTOP command, or a safety rule (watchdog, card) stopped it.
+    pub const STOPPED: u32 = 10;
+    /// A CANCEL request ended it.
+    pub const CANCELLED: u32 = 11;
+    /// The deadline passed.
+    pub const DEADLINE: u32 = 12;
+    /// A peer the request needs (operative layer, PLMRA) is not running.
+    pub const PEER_MISSING: u32 = 13;
+    /// Beyond the reach of the arm (position-only IKM: out of reach).
+    pub const OUT_OF_REACH: u32 = 14;
+    /// At a height no base position reaches.
+    pub const HEIGHT: u32 = 15;
+    /// Every base position that reaches it is blocked by obstacles.
+    pub const NO_FREE_PLACEMENT: u32 = 16;
+    /// The navigation found no free way.
+    pub const BLOCKED: u32 = 17;
+    /// The base move that the request needed failed.
+    pub const BASE_FAILED: u32 = 18;
+    /// The same sender repeated the sequence number of its last request.
+    pub const REPEATED: u32 = 19;
+    /// Reached, but the measured result is farther from the target than the tolerance.
+    pub const INACCURATE: u32 = 20;
+    /// The transform of the pose is not rigid (not a rotation).
+    pub const NOT_RIGID: u32 = 21;
+}
+
+/// A request to a piloting agent (PLARA, PLMRA): typed, with an id and a deadline; it ends
+/// with exactly one [`Report`] carrying the same id.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("RobuterRequest")]
+pub struct Request {
+    /// Common header (`sender` is the requester).
+    pub header: Header,
+    /// Request id, chosen by the requester, unique per requester; never 0.
+    pub id: u64,
+    /// `CLOCK_MONOTONIC` time (ns) by which the request must be done; required (non-zero).
+    pub deadline_ns: u64,
+    /// What to do (see [`request`]).
+    pub kind: u32,
+    /// Frame of `target` (see [`frame_ref`]).
+    pub frame: u32,
+    /// Option bits (see [`request_option`]).
+    pub options: u32,
+    /// Reserved, 0.
+    pub _reserved: u32,
+    /// Target: a point in `[0..3]` (m), a row-major 4×4 pose (m), joints in `[0..6]` (rad)
+    /// or a base pose (m, m, rad) in `[0..3]`, by `kind`. CANCEL: the id to cancel in `[0]`.
+    pub target: [f64; 16],
+    /// Speed as a fraction of the configured maxima, in (0, 1]; 0 means 1.
+    pub speed: f64,
+}
+
+/// The report that ends a request (piloting → requester) or a target command (operative →
+/// piloting): exactly one per request id.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("RobuterReport")]
+pub struct Report {
+    /// Common header (`sender` is the agent reporting).
+    pub header: Header,
+    /// Id of the request (or of the command's `request_id`) this report ends.
+    pub request_id: u64,
+    /// Agent id of the requester.
+    pub requester: u32,
+    /// Kind of the request ([`request`] code, or the command kind of an operative layer).
+    pub kind: u32,
+    /// How it ended (see [`outcome`]).
+    pub outcome: u32,
+    /// Why (see [`detail`]).
+    pub detail: u32,
+    /// Result: O_E reached in the request's frame (m) for gripper moves, the base pose
+    /// (m, m, rad) for base moves, the joints (rad) for joint moves and from OLARA.
+    pub result: [f64; 6],
+    /// Distance between the target and the measured result (m, or rad for joint targets).
+    pub error: f64,
+    /// Time from acceptance to the report (s).
+    pub elapsed: f64,
 }

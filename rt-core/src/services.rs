@@ -5,8 +5,8 @@
 //! queue settings, so every process opens the service with the same parameters.
 
 use crate::frames::{
-    AgentStatus, ArmCommand, ArmState, BaseCommand, BaseState, LaserScan, PlantTruth, SimCanFrame,
-    SonarRing,
+    AgentStatus, ArmCommand, ArmState, BaseCommand, BaseState, LaserScan, PlantTruth, Report,
+    Request, SimCanFrame, SonarRing,
 };
 use core::fmt::Debug;
 use iceoryx2::port::publisher::Publisher;
@@ -85,6 +85,22 @@ topic!(/// OLMRA → all: health and loop statistics, about 1 Hz.
     BaseStatusTopic, AgentStatus, "base/status");
 topic!(/// OLARA → all: health and loop statistics, about 1 Hz.
     ArmStatusTopic, AgentStatus, "arm/status");
+topic!(/// OLMRA → piloting: the report that ends each base target (by `request_id`).
+    BaseReportTopic, Report, "base/report", HISTORY = 0, BUFFER = 16);
+topic!(/// OLARA → piloting: the report that ends each arm target (by `request_id`).
+    ArmReportTopic, Report, "arm/report", HISTORY = 0, BUFFER = 16);
+topic!(/// SA, console → PLARA: Move Gripper, joints, gripper requests.
+    PlaraRequestTopic, Request, "plara/request", HISTORY = 0, BUFFER = 16);
+topic!(/// PLARA → requesters: one report per request (by `request_id`).
+    PlaraReportTopic, Report, "plara/report", HISTORY = 0, BUFFER = 16);
+topic!(/// PLARA, SA, console → PLMRA: base placement and base moves.
+    PlmraRequestTopic, Request, "plmra/request", HISTORY = 0, BUFFER = 16);
+topic!(/// PLMRA → requesters: one report per request (by `request_id`).
+    PlmraReportTopic, Report, "plmra/report", HISTORY = 0, BUFFER = 16);
+topic!(/// PLARA → all: health, about 1 Hz (its presence tells requesters it runs).
+    PlaraStatusTopic, AgentStatus, "plara/status");
+topic!(/// PLMRA → all: health, about 1 Hz (its presence tells requesters it runs).
+    PlmraStatusTopic, AgentStatus, "plmra/status");
 topic!(/// Sim plant → tests and console: ground truth.
     PlantTruthTopic, PlantTruth, "plant/truth");
 topic!(/// The simulated CAN bus `can0`: every node publishes and subscribes (a broadcast bus).

@@ -48,5 +48,7 @@ fn documented_layouts_match() {
     check::<AgentStatus>("AgentStatus", &d);
     check::<SimCanFrame>("SimCanFrame", &d);
     check::<PlantTruth>("PlantTruth", &d);
-    assert_eq!(d.len(), 10, "every documented frame is checked");
+    check::<Request>("Request", &d);
+    check::<Report>("Report", &d);
+    assert_eq!(d.len(), 12, "every documented frame is checked");
 }

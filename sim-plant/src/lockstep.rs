@@ -77,7 +77,13 @@ pub struct Lockstep {
     next_base_ns: u64,
     next_arm_ns: u64,
     seq: u64,
+    base_renew: Option<BaseCommand>,
+    arm_renew: Option<ArmCommand>,
+    next_renew_ns: u64,
 }
+
+/// The harness renews a running target this often, as a live requester renews its lease.
+pub const RENEW_NS: u64 = 50_000_000;
 
 impl Lockstep {
     /// Plant, OLMRA (starting at the world's start pose) and OLARA, default options.
@@ -108,6 +114,9 @@ impl Lockstep {
             next_base_ns: 0,
             next_arm_ns: 0,
             seq: 0,
+            base_renew: None,
+            arm_renew: None,
+            next_renew_ns: 0,
         }
     }
 
@@ -123,6 +132,7 @@ impl Lockstep {
 
     /// One plant period.
     pub fn tick(&mut self) {
+        self.renew();
         let now = self.now_ns();
         if self.time_ns >= self.next_arm_ns {
             self.olara.step(now, &mut self.arm_bus, &mut self.arm_io);
@@ -182,16 +192,43 @@ impl Lockstep {
         Header::new(agent::HARNESS, self.seq, self.now_ns())
     }
 
-    /// Queues a command for OLMRA (its header is filled in: harness sender, now).
+    /// Queues a command for OLMRA (its header is filled in: harness sender, now). A TARGET
+    /// is renewed every [`RENEW_NS`] until another command replaces it or
+    /// [`stop_renewing`](Self::stop_renewing).
     pub fn command_base(&mut self, mut cmd: BaseCommand) {
         cmd.header = self.header();
+        self.base_renew = (cmd.kind == base_cmd::TARGET).then_some(cmd);
         self.base_io.push_command(cmd);
     }
 
-    /// Queues a command for OLARA (its header is filled in).
+    /// Queues a command for OLARA (its header is filled in); a TARGET is renewed as in
+    /// [`command_base`](Self::command_base).
     pub fn command_arm(&mut self, mut cmd: ArmCommand) {
         cmd.header = self.header();
+        self.arm_renew = (cmd.kind == arm_cmd::TARGET).then_some(cmd);
         self.arm_io.push_command(cmd);
+    }
+
+    /// Stops renewing the running targets: the harness behaves as a requester that died
+    /// (the layers stop when the lease runs out).
+    pub fn stop_renewing(&mut self) {
+        self.base_renew = None;
+        self.arm_renew = None;
+    }
+
+    fn renew(&mut self) {
+        if self.time_ns < self.next_renew_ns {
+            return;
+        }
+        self.next_renew_ns = self.time_ns + RENEW_NS;
+        if let Some(cmd) = self.base_renew {
+            let header = self.header();
+            self.base_io.push_command(BaseCommand { header, ..cmd });
+        }
+        if let Some(cmd) = self.arm_renew {
+            let header = self.header();
+            self.arm_io.push_command(ArmCommand { header, ..cmd });
+        }
     }
 
     /// Asks OLMRA to drive to `target` (at the configured speed).

@@ -8,26 +8,33 @@
 use anyhow::{Context, Result, bail};
 use rt_core::cycle::now_ns;
 use rt_core::frames::{
-    AgentStatus, ArmCommand, ArmState, BaseCommand, BaseState, Header, PlantTruth, agent, arm_cmd,
-    base_cmd, mode, status,
+    AgentStatus, ArmCommand, ArmState, BaseCommand, BaseState, Header, PlantTruth, Report, agent,
+    arm_cmd, base_cmd, mode, outcome, status,
 };
 use rt_core::odometry::Pose2;
 use rt_core::services::{
-    self, ArmCommandTopic, ArmStateTopic, ArmStatusTopic, BaseCommandTopic, BaseStateTopic,
-    BaseStatusTopic, Ipc, PlantTruthTopic, Pub, Sub,
+    self, ArmCommandTopic, ArmReportTopic, ArmStateTopic, ArmStatusTopic, BaseCommandTopic,
+    BaseReportTopic, BaseStateTopic, BaseStatusTopic, Ipc, PlantTruthTopic, Pub, Sub,
 };
 use std::time::{Duration, Instant};
 
-/// How a followed request ended.
+/// How a followed request ended (the whole report is in [`Console::last_report`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Outcome {
-    /// The operative layer reports the target reached.
+    /// The layer reports the target reached (outcome DONE).
     Reached,
-    /// The operative layer stopped (safety rule, blocked path, estop) before reaching it.
+    /// The layer ended it before the target: refused, stopped, blocked, aborted.
     Stopped,
-    /// The timeout passed first.
+    /// The deadline passed first (the layer stopped), or no report came at all.
     Timeout,
 }
+
+/// The console renews a running target this often (the knowledge base's
+/// `safety.target_lease_ms` is 300 ms: six renewals per lease).
+pub const RENEW_PERIOD: Duration = Duration::from_millis(50);
+
+/// After the deadline, the console waits this long for the layer's TIMEOUT report.
+pub const REPORT_GRACE: Duration = Duration::from_secs(1);
 
 /// Ports of the console on one robot's services.
 pub struct Console {
@@ -39,7 +46,11 @@ pub struct Console {
     base_status: Sub<AgentStatus>,
     arm_status: Sub<AgentStatus>,
     truth: Sub<PlantTruth>,
+    base_report: Sub<Report>,
+    arm_report: Sub<Report>,
     seq: u64,
+    /// The report that ended the last followed request.
+    pub last_report: Option<Report>,
     /// Newest base state seen.
     pub last_base: Option<BaseState>,
     /// Newest arm state seen.
@@ -64,8 +75,11 @@ impl Console {
             base_status: services::subscriber::<BaseStatusTopic>(&node, robot)?,
             arm_status: services::subscriber::<ArmStatusTopic>(&node, robot)?,
             truth: services::subscriber::<PlantTruthTopic>(&node, robot)?,
+            base_report: services::subscriber::<BaseReportTopic>(&node, robot)?,
+            arm_report: services::subscriber::<ArmReportTopic>(&node, robot)?,
             _node: node,
             seq: 0,
+            last_report: None,
             last_base: None,
             last_arm: None,
             last_base_status: None,
@@ -185,13 +199,15 @@ impl Console {
         self.wait_for_state(true, Duration::from_secs(5))?;
         self.follow(
             timeout,
-            |c| c.last_base.map(|s| (s, s.request_id, s.flags, s.mode)),
-            |c, request_id| {
+            |c| c.last_base,
+            |c| &c.base_report,
+            |c, request_id, deadline_ns| {
                 let cmd = BaseCommand {
                     header: c.header(),
                     kind: base_cmd::TARGET,
                     target: [target.x, target.y, target.theta],
                     request_id,
+                    deadline_ns,
                     ..Default::default()
                 };
                 services::publish(&c.base_cmd, cmd).context("publishing a base command")
@@ -211,14 +227,16 @@ impl Console {
         self.wait_for_state(false, Duration::from_secs(5))?;
         self.follow(
             timeout,
-            |c| c.last_arm.map(|s| (s, s.request_id, s.flags, s.mode)),
-            |c, request_id| {
+            |c| c.last_arm,
+            |c| &c.arm_report,
+            |c, request_id, deadline_ns| {
                 let cmd = ArmCommand {
                     header: c.header(),
                     kind: arm_cmd::TARGET,
                     q,
                     v_max,
                     request_id,
+                    deadline_ns,
                     ..Default::default()
                 };
                 services::publish(&c.arm_cmd, cmd).context("publishing an arm command")
@@ -227,45 +245,69 @@ impl Console {
         )
     }
 
-    /// Sends a request (re-sent every 100 ms until the layer echoes its id: a command can
-    /// be lost while a subscriber connects) and follows the layer's state until it reports
-    /// the target reached, stops, or the timeout passes.
-    fn follow<S>(
+    /// Sends a target with a fresh request id and `timeout` as its deadline, renews it
+    /// every [`RENEW_PERIOD`] (its lease), and follows the layer's state until the layer's
+    /// report with that id ends it.
+    fn follow<S: Copy>(
         &mut self,
         timeout: Duration,
-        state: impl Fn(&Self) -> Option<(S, u64, u32, u32)>,
-        mut send: impl FnMut(&mut Self, u64) -> Result<()>,
+        state: impl Fn(&Self) -> Option<S>,
+        reports: impl Fn(&Self) -> &Sub<Report>,
+        mut send: impl FnMut(&mut Self, u64, u64) -> Result<()>,
         mut progress: impl FnMut(&S),
     ) -> Result<Outcome> {
         let request_id = self.request_id();
+        let deadline_ns = now_ns().saturating_add(timeout.as_nanos() as u64);
         let start = Instant::now();
         let mut last_print = Instant::now();
         let mut last_send: Option<Instant> = None;
+        self.last_report = None;
         loop {
             self.poll();
-            let (st, id, flags, m) = state(self).context("no state received")?;
-            let ours = id == request_id;
-            if !ours && last_send.is_none_or(|t| t.elapsed() > Duration::from_millis(100)) {
-                send(self, request_id)?;
+            let st = state(self).context("no state received")?;
+            let mut ended = None;
+            while let Ok(Some(r)) = reports(self).receive() {
+                if r.request_id == request_id && r.requester == agent::CONSOLE {
+                    ended = Some(*r.payload());
+                }
+            }
+            if let Some(r) = ended {
+                self.poll();
+                progress(&state(self).unwrap_or(st));
+                self.last_report = Some(r);
+                return Ok(match r.outcome {
+                    outcome::DONE => Outcome::Reached,
+                    outcome::TIMEOUT => Outcome::Timeout,
+                    _ => Outcome::Stopped,
+                });
+            }
+            if last_send.is_none_or(|t| t.elapsed() >= RENEW_PERIOD) {
+                send(self, request_id, deadline_ns)?;
                 last_send = Some(Instant::now());
             }
             if last_print.elapsed() > Duration::from_millis(500) {
                 progress(&st);
                 last_print = Instant::now();
             }
-            if ours && flags & status::TARGET_REACHED != 0 {
-                progress(&st);
-                return Ok(Outcome::Reached);
-            }
-            if ours && (m == mode::STOPPED || m == mode::ESTOP) {
-                progress(&st);
-                return Ok(Outcome::Stopped);
-            }
-            if start.elapsed() > timeout {
+            if start.elapsed() > timeout + REPORT_GRACE {
                 return Ok(Outcome::Timeout);
             }
-            std::thread::sleep(Duration::from_millis(10));
+            std::thread::sleep(Duration::from_millis(5));
         }
+    }
+}
+
+/// Names of the outcomes of a report, as the console prints them.
+pub fn outcome_name(o: u32) -> &'static str {
+    match o {
+        outcome::DONE => "done",
+        outcome::UNREACHABLE => "unreachable",
+        outcome::LIMIT => "limit",
+        outcome::OBSTACLE => "obstacle",
+        outcome::TIMEOUT => "timeout",
+        outcome::REJECTED => "rejected",
+        outcome::ABORTED => "aborted",
+        _ => "?",
     }
 }
 
@@ -283,7 +325,7 @@ pub fn mode_name(m: u32) -> &'static str {
 
 /// Names of the set status bits, comma-separated.
 pub fn flag_names(flags: u32) -> String {
-    const NAMES: [(u32, &str); 9] = [
+    const NAMES: [(u32, &str); 10] = [
         (status::ESTOP_LATCHED, "estop"),
         (status::WATCHDOG, "watchdog"),
         (status::PROXIMITY_STOP, "proximity"),
@@ -293,6 +335,7 @@ pub fn flag_names(flags: u32) -> String {
         (status::BLOCKED, "blocked"),
         (status::AT_LIMIT, "at-limit"),
         (status::LASER_STALE, "laser-stale"),
+        (status::LEASE_EXPIRED, "lease-expired"),
     ];
     let v: Vec<&str> = NAMES
         .iter()

@@ -186,9 +186,8 @@ fn arm_reaches_joint_target_within_limits_in_every_published_state() {
     let mut frames = 0;
     let mut reached = None;
     while start.elapsed() < Duration::from_secs(60) && reached.is_none() {
-        if prev.is_none_or(|p| p.request_id != request_id)
-            && sent.elapsed() > Duration::from_millis(100)
-        {
+        // Renew the target's lease (300 ms) as a live requester does.
+        if sent.elapsed() > Duration::from_millis(50) {
             let mut c = cmd;
             c.header.stamp_ns = now_ns();
             c.header.seq += 1;

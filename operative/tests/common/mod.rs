@@ -217,6 +217,9 @@ impl<B: CanBus> FakeArmCards<B> {
     }
 }
 
+/// The rigs renew a running target this often (the lease is 300 ms).
+pub const RENEW_NS: u64 = 50_000_000;
+
 /// OLMRA with its fake card, memory io and a lockstep clock.
 pub struct BaseRig {
     pub kb: KnowledgeBase,
@@ -227,6 +230,10 @@ pub struct BaseRig {
     pub now: u64,
     pub period: u64,
     pub seq: u64,
+    /// The last TARGET sent, renewed every [`RENEW_NS`] like a live requester renews its
+    /// lease; `None` after any other command, or to stand for a requester that died.
+    pub renew: Option<BaseCommand>,
+    next_renew: u64,
 }
 
 impl BaseRig {
@@ -248,11 +255,14 @@ impl BaseRig {
             now: T0,
             period,
             seq: 0,
+            renew: None,
+            next_renew: 0,
         }
     }
 
     /// One lockstep period: the layer's cycle, then the card answers.
     pub fn step(&mut self) {
+        self.renew_target();
         self.olmra.step(self.now, &mut self.bus, &mut self.io);
         self.card.process(self.now);
         self.now += self.period;
@@ -283,7 +293,20 @@ impl BaseRig {
     }
 
     pub fn send(&mut self, cmd: BaseCommand) {
+        self.renew = (cmd.kind == base_cmd::TARGET).then_some(cmd);
+        self.next_renew = self.now + RENEW_NS;
         self.io.push_command(cmd);
+    }
+
+    fn renew_target(&mut self) {
+        if let Some(cmd) = self.renew
+            && self.now >= self.next_renew
+        {
+            self.seq += 1;
+            let header = Header::new(cmd.header.sender, self.seq, self.now);
+            self.io.push_command(BaseCommand { header, ..cmd });
+            self.next_renew = self.now + RENEW_NS;
+        }
     }
 
     /// Runs until the card has answered, so the layer accepts motion commands.
@@ -302,6 +325,10 @@ pub struct ArmRig {
     pub now: u64,
     pub period: u64,
     pub seq: u64,
+    /// The last TARGET sent, renewed every [`RENEW_NS`] like a live requester renews its
+    /// lease; `None` after any other command, or to stand for a requester that died.
+    pub renew: Option<ArmCommand>,
+    next_renew: u64,
 }
 
 impl ArmRig {
@@ -322,10 +349,13 @@ impl ArmRig {
             now: T0,
             period,
             seq: 0,
+            renew: None,
+            next_renew: 0,
         }
     }
 
     pub fn step(&mut self) {
+        self.renew_target();
         self.olara.step(self.now, &mut self.bus, &mut self.io);
         self.cards.process(self.now);
         self.now += self.period;
@@ -362,7 +392,20 @@ impl ArmRig {
     }
 
     pub fn send(&mut self, cmd: ArmCommand) {
+        self.renew = (cmd.kind == arm_cmd::TARGET).then_some(cmd);
+        self.next_renew = self.now + RENEW_NS;
         self.io.push_command(cmd);
+    }
+
+    fn renew_target(&mut self) {
+        if let Some(cmd) = self.renew
+            && self.now >= self.next_renew
+        {
+            self.seq += 1;
+            let header = Header::new(cmd.header.sender, self.seq, self.now);
+            self.io.push_command(ArmCommand { header, ..cmd });
+            self.next_renew = self.now + RENEW_NS;
+        }
     }
 
     pub fn warm_up(&mut self) {
