@@ -8,13 +8,15 @@
 use anyhow::{Context, Result, bail};
 use rt_core::cycle::now_ns;
 use rt_core::frames::{
-    AgentStatus, ArmCommand, ArmState, BaseCommand, BaseState, Header, PlantTruth, Report, agent,
-    arm_cmd, base_cmd, mode, outcome, status,
+    AgentStatus, ArmCommand, ArmState, BaseCommand, BaseState, Header, PlantTruth, Report, Request,
+    agent, arm_cmd, base_cmd, detail, mode, outcome, status,
 };
 use rt_core::odometry::Pose2;
 use rt_core::services::{
     self, ArmCommandTopic, ArmReportTopic, ArmStateTopic, ArmStatusTopic, BaseCommandTopic,
-    BaseReportTopic, BaseStateTopic, BaseStatusTopic, Ipc, PlantTruthTopic, Pub, Sub,
+    BaseReportTopic, BaseStateTopic, BaseStatusTopic, Ipc, PlantTruthTopic, PlaraReportTopic,
+    PlaraRequestTopic, PlaraStatusTopic, PlmraReportTopic, PlmraRequestTopic, PlmraStatusTopic,
+    Pub, Sub,
 };
 use std::time::{Duration, Instant};
 
@@ -36,6 +38,22 @@ pub const RENEW_PERIOD: Duration = Duration::from_millis(50);
 /// After the deadline, the console waits this long for the layer's TIMEOUT report.
 pub const REPORT_GRACE: Duration = Duration::from_secs(1);
 
+/// A piloting agent the console sends requests to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Piloting {
+    /// PLARA: gripper, joint and gripper requests.
+    Plara,
+    /// PLMRA: base placement and base moves.
+    Plmra,
+}
+
+/// The request and report ports towards one piloting agent.
+struct PilotingPorts {
+    request: Pub<Request>,
+    report: Sub<Report>,
+    status: Sub<AgentStatus>,
+}
+
 /// Ports of the console on one robot's services.
 pub struct Console {
     _node: iceoryx2::node::Node<Ipc>,
@@ -48,6 +66,8 @@ pub struct Console {
     truth: Sub<PlantTruth>,
     base_report: Sub<Report>,
     arm_report: Sub<Report>,
+    plara: PilotingPorts,
+    plmra: PilotingPorts,
     seq: u64,
     /// The report that ended the last followed request.
     pub last_report: Option<Report>,
@@ -77,6 +97,16 @@ impl Console {
             truth: services::subscriber::<PlantTruthTopic>(&node, robot)?,
             base_report: services::subscriber::<BaseReportTopic>(&node, robot)?,
             arm_report: services::subscriber::<ArmReportTopic>(&node, robot)?,
+            plara: PilotingPorts {
+                request: services::publisher::<PlaraRequestTopic>(&node, robot)?,
+                report: services::subscriber::<PlaraReportTopic>(&node, robot)?,
+                status: services::subscriber::<PlaraStatusTopic>(&node, robot)?,
+            },
+            plmra: PilotingPorts {
+                request: services::publisher::<PlmraRequestTopic>(&node, robot)?,
+                report: services::subscriber::<PlmraReportTopic>(&node, robot)?,
+                status: services::subscriber::<PlmraStatusTopic>(&node, robot)?,
+            },
             _node: node,
             seq: 0,
             last_report: None,
@@ -245,6 +275,82 @@ impl Console {
         )
     }
 
+    /// Sends a request to a piloting agent and waits for its one report. `req` gives the
+    /// kind, frame, target, options and speed; the console sets the header, a fresh id and
+    /// the deadline, `timeout` from now. The agent must publish its status within 10 s; it is
+    /// sent again (same id) every 200 ms until the report arrives (the agent takes each id
+    /// once). `progress` is called about every 0.5 s.
+    pub fn request(
+        &mut self,
+        to: Piloting,
+        req: Request,
+        timeout: Duration,
+        mut progress: impl FnMut(&mut Self),
+    ) -> Result<Report> {
+        let name = match to {
+            Piloting::Plara => "PLARA",
+            Piloting::Plmra => "PLMRA",
+        };
+        let start = Instant::now();
+        loop {
+            let ports = self.piloting(to);
+            if services::take_newest(&ports.status).is_some() {
+                break;
+            }
+            if start.elapsed() > Duration::from_secs(10) {
+                bail!("{name} publishes no status: is `piloting` running for this robot?");
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let id = self.request_id();
+        let deadline_ns = now_ns().saturating_add(timeout.as_nanos() as u64);
+        let mut req = Request {
+            header: self.header(),
+            id,
+            deadline_ns,
+            ..req
+        };
+        let start = Instant::now();
+        let mut last_send: Option<Instant> = None;
+        let mut last_print = Instant::now();
+        self.last_report = None;
+        loop {
+            self.poll();
+            if last_send.is_none_or(|t| t.elapsed() >= Duration::from_millis(200)) {
+                req.header = self.header();
+                services::publish(&self.piloting(to).request, req)
+                    .with_context(|| format!("publishing a request to {name}"))?;
+                last_send = Some(Instant::now());
+            }
+            let mut got = None;
+            while let Ok(Some(r)) = self.piloting(to).report.receive() {
+                if r.request_id == id && r.requester == agent::CONSOLE {
+                    got = Some(*r.payload());
+                }
+            }
+            if let Some(r) = got {
+                self.poll();
+                self.last_report = Some(r);
+                return Ok(r);
+            }
+            if last_print.elapsed() > Duration::from_millis(500) {
+                progress(self);
+                last_print = Instant::now();
+            }
+            if start.elapsed() > timeout + 2 * REPORT_GRACE {
+                bail!("{name} sent no report for request {id:#x} by its deadline");
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    fn piloting(&self, to: Piloting) -> &PilotingPorts {
+        match to {
+            Piloting::Plara => &self.plara,
+            Piloting::Plmra => &self.plmra,
+        }
+    }
+
     /// Sends a target with a fresh request id and `timeout` as its deadline, renews it
     /// every [`RENEW_PERIOD`] (its lease), and follows the layer's state until the layer's
     /// report with that id ends it.
@@ -309,6 +415,50 @@ pub fn outcome_name(o: u32) -> &'static str {
         outcome::ABORTED => "aborted",
         _ => "?",
     }
+}
+
+/// Names of the detail codes of a report.
+pub fn detail_name(d: u32) -> &'static str {
+    match d {
+        detail::NONE => "-",
+        detail::UNKNOWN_KIND => "unknown kind",
+        detail::NOT_FINITE => "not finite",
+        detail::OUT_OF_RANGE => "out of range",
+        detail::STALE => "stale or past its deadline",
+        detail::ESTOP_LATCHED => "emergency stop latched",
+        detail::CARD_NOT_READY => "card silent or faulted",
+        detail::NO_PROFILE => "no motion profile",
+        detail::LEASE_EXPIRED => "lease expired",
+        detail::SUPERSEDED => "superseded",
+        detail::STOPPED => "stopped",
+        detail::CANCELLED => "cancelled",
+        detail::DEADLINE => "deadline passed",
+        detail::PEER_MISSING => "a peer agent is not running",
+        detail::OUT_OF_REACH => "out of reach",
+        detail::HEIGHT => "at a height no base position reaches",
+        detail::NO_FREE_PLACEMENT => "every base position that reaches it is blocked",
+        detail::BLOCKED => "no free way",
+        detail::BASE_FAILED => "the base move failed",
+        detail::REPEATED => "repeated sequence number",
+        detail::INACCURATE => "reached, but outside the tolerance",
+        detail::NOT_RIGID => "the pose is not a rigid transform",
+        _ => "?",
+    }
+}
+
+/// One line about a report.
+pub fn report_line(r: &Report) -> String {
+    format!(
+        "report {:#x}: {} ({}) after {:.2} s, result [{:+.4} {:+.4} {:+.4}], error {:.2} mm",
+        r.request_id,
+        outcome_name(r.outcome),
+        detail_name(r.detail),
+        r.elapsed,
+        r.result[0],
+        r.result[1],
+        r.result[2],
+        r.error * 1e3
+    )
 }
 
 /// Names of the modes, as the console prints them.

@@ -1,17 +1,20 @@
 //! The `robot` launcher: one command to bring the simulated robot up, and the shell
 //! commands of the operator console.
 //!
-//! `robot sim` starts the sim plant and both operative layers as separate processes (the
+//! `robot sim` starts the sim plant, both operative layers and the piloting agents
+//! (PLMRA and PLARA in one `piloting both` process) as separate processes (the
 //! same program re-executed in each role, so a fresh clone needs one build), shows live
 //! status, runs the demo and stops everything on Ctrl-C. Children get SIGTERM if the
 //! launcher dies (`PR_SET_PDEATHSIG`), and iceoryx2 cleans up after any SIGKILLed process
 //! when the next one starts, so a restart never needs manual clean-up.
 
-use crate::console::{self, Console, Outcome};
+use crate::console::{self, Console, Outcome, Piloting};
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use rt_core::config::KnowledgeBase;
-use rt_core::frames::{arm_cmd, base_cmd};
+use rt_core::frames::{
+    Report, Request, arm_cmd, base_cmd, frame_ref, outcome, request, request_option,
+};
 use rt_core::odometry::Pose2;
 use std::ffi::OsString;
 use std::os::unix::process::CommandExt;
@@ -42,7 +45,8 @@ pub struct Cli {
 /// Subcommands of `robot`.
 #[derive(Subcommand, Debug)]
 pub enum Cmd {
-    /// Start the sim plant and both operative layers, run the demo, show live status.
+    /// Start the sim plant, both operative layers and the piloting agents, run the demo,
+    /// show live status.
     Sim {
         /// World: a shipped name (open_floor, corridor_box, cluttered_room) or a TOML file.
         #[arg(long, default_value = "corridor_box")]
@@ -84,6 +88,45 @@ pub enum Cmd {
         #[arg(long, default_value_t = 60.0)]
         timeout: f64,
     },
+    /// Move Gripper(point): PLARA moves O_E to (X, Y, Z) m, asking PLMRA to place the
+    /// base first when the point is outside the current workspace.
+    MoveGripper {
+        /// X (m).
+        #[arg(allow_hyphen_values = true)]
+        x: f64,
+        /// Y (m).
+        #[arg(allow_hyphen_values = true)]
+        y: f64,
+        /// Z (m).
+        #[arg(allow_hyphen_values = true)]
+        z: f64,
+        /// Frame of the point: absolute (R_A), base (R_B) or arm (R_M), the last two at
+        /// the base pose of now.
+        #[arg(long, default_value = "absolute")]
+        frame: String,
+        /// Refuse rather than move the base when the point is outside the workspace.
+        #[arg(long)]
+        no_base_move: bool,
+        /// Deadline (s from now).
+        #[arg(long, default_value_t = 120.0)]
+        timeout: f64,
+    },
+    /// Base placement: PLMRA drives the base to a New Position from which the arm reaches
+    /// (X, Y, Z) m in R_A with margin.
+    PlaceBase {
+        /// X (m).
+        #[arg(allow_hyphen_values = true)]
+        x: f64,
+        /// Y (m).
+        #[arg(allow_hyphen_values = true)]
+        y: f64,
+        /// Z (m).
+        #[arg(allow_hyphen_values = true)]
+        z: f64,
+        /// Deadline (s from now).
+        #[arg(long, default_value_t = 120.0)]
+        timeout: f64,
+    },
     /// Open or close the gripper.
     Gripper {
         /// `open` or `close`.
@@ -122,6 +165,7 @@ pub fn main_with_args(args: Vec<OsString>) -> Result<()> {
         match role {
             "operative" => return operative::run::main_with_args(rest),
             "sim-plant" => return sim_plant::cli::main_with_args(rest),
+            "piloting" => return piloting::run::main_with_args(rest),
             _ => {}
         }
     }
@@ -171,6 +215,48 @@ pub fn main_with_args(args: Vec<OsString>) -> Result<()> {
             })?;
             report(out, "arm")
         }
+        Cmd::MoveGripper {
+            x,
+            y,
+            z,
+            frame,
+            no_base_move,
+            timeout,
+        } => {
+            let frame = match frame.as_str() {
+                "absolute" => frame_ref::ABSOLUTE,
+                "base" => frame_ref::BASE,
+                "arm" => frame_ref::MANIPULATOR,
+                other => bail!("frame `{other}`: expected absolute, base or arm"),
+            };
+            let mut c = Console::open(&robot)?;
+            println!("Move Gripper({x:.3}, {y:.3}, {z:.3})");
+            let r = move_gripper(&mut c, [x, y, z], frame, !no_base_move, timeout)?;
+            done(&r, "Move Gripper")
+        }
+        Cmd::PlaceBase { x, y, z, timeout } => {
+            let mut c = Console::open(&robot)?;
+            let mut target = [0.0; 16];
+            target[..3].copy_from_slice(&[x, y, z]);
+            println!("base placement for ({x:.3}, {y:.3}, {z:.3})");
+            let req = Request {
+                kind: request::PLACE_BASE,
+                frame: frame_ref::ABSOLUTE,
+                target,
+                ..Request::default()
+            };
+            let r = c.request(
+                Piloting::Plmra,
+                req,
+                Duration::from_secs_f64(timeout),
+                |c| {
+                    if let Some(s) = &c.last_base {
+                        println!("{}", console::base_line(s));
+                    }
+                },
+            )?;
+            done(&r, "base placement")
+        }
         Cmd::Gripper { action } => {
             let kind = match action.as_str() {
                 "open" => arm_cmd::GRIPPER_OPEN,
@@ -204,6 +290,61 @@ pub fn main_with_args(args: Vec<OsString>) -> Result<()> {
             println!("{load}");
             load.check(kb.can.max_load).map_err(anyhow::Error::from)
         }
+    }
+}
+
+/// Sends Move Gripper(point) to PLARA and follows it, printing the base and the arm.
+fn move_gripper(
+    c: &mut Console,
+    p: [f64; 3],
+    frame: u32,
+    allow_base: bool,
+    timeout: f64,
+) -> Result<Report> {
+    let mut target = [0.0; 16];
+    target[..3].copy_from_slice(&p);
+    let options = if allow_base {
+        request_option::ALLOW_BASE_MOVE
+    } else {
+        0
+    };
+    let req = Request {
+        kind: request::MOVE_GRIPPER_POINT,
+        frame,
+        target,
+        options,
+        ..Request::default()
+    };
+    c.request(
+        Piloting::Plara,
+        req,
+        Duration::from_secs_f64(timeout),
+        |c| {
+            if let Some(s) = &c.last_base
+                && s.mode == rt_core::frames::mode::TARGET
+                && s.flags & rt_core::frames::status::TARGET_REACHED == 0
+            {
+                println!("{}", console::base_line(s));
+            }
+            if let Some(s) = &c.last_arm {
+                println!("{}", console::arm_line(s));
+            }
+        },
+    )
+}
+
+/// Prints a piloting report; an outcome other than DONE is an error.
+fn done(r: &Report, what: &str) -> Result<()> {
+    println!("{}", console::report_line(r));
+    if r.outcome == outcome::DONE {
+        println!("{what}: done");
+        Ok(())
+    } else {
+        bail!(
+            "{what}: {} ({})",
+            console::outcome_name(r.outcome),
+            console::detail_name(r.detail)
+        )
     }
 }
 
@@ -354,6 +495,8 @@ fn sim(
     base_args.extend(common.iter().cloned());
     let mut arm_args = vec!["operative".to_string(), "arm".into()];
     arm_args.extend(common.iter().cloned());
+    let mut piloting_args = vec!["piloting".to_string(), "both".into()];
+    piloting_args.extend(common.iter().cloned());
     if let Some(dir) = &record {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         base_args.extend([
@@ -367,11 +510,14 @@ fn sim(
     let mut children = vec![ChildProc::spawn("sim-plant", &plant_args)?];
     children.push(ChildProc::spawn("operative base", &base_args)?);
     children.push(ChildProc::spawn("operative arm", &arm_args)?);
+    children.push(ChildProc::spawn("piloting", &piloting_args)?);
 
     let mut c = Console::open(robot)?;
     c.wait_for_state(true, Duration::from_secs(20))?;
     c.wait_for_state(false, Duration::from_secs(20))?;
-    println!("robot up: sim plant, OLMRA and OLARA running (Ctrl-C stops everything)");
+    println!(
+        "robot up: sim plant, OLMRA, OLARA, PLMRA and PLARA running (Ctrl-C stops everything)"
+    );
 
     let began = Instant::now();
     let over = |stop: &AtomicBool| {
@@ -402,7 +548,9 @@ fn sim(
     result
 }
 
-/// The demo: arm to a pose, then the base around the world's obstacle to its demo target.
+/// The demo: arm to a pose; Move Gripper to a point 2 m ahead of the start, outside the
+/// workspace, so PLMRA places the base first (paper §7.2); then the base around the
+/// world's obstacle to its demo target.
 fn run_demo(c: &mut Console, world: &sim_plant::World, stop: &AtomicBool) -> Result<()> {
     let q_deg = [30.0, 40.0, 60.0, 0.0, -30.0, 20.0];
     println!("demo: arm to {q_deg:?}°");
@@ -411,6 +559,16 @@ fn run_demo(c: &mut Console, world: &sim_plant::World, stop: &AtomicBool) -> Res
         println!("{}", console::arm_line(s))
     })?;
     report(out, "arm")?;
+    if stop.load(Ordering::Relaxed) {
+        return Ok(());
+    }
+    let p = demo_point(world.start);
+    println!(
+        "demo: Move Gripper({:.2}, {:.2}, {:.2}) in R_A, outside the workspace",
+        p[0], p[1], p[2]
+    );
+    let r = move_gripper(c, p, frame_ref::ABSOLUTE, true, 120.0)?;
+    done(&r, "Move Gripper")?;
     if stop.load(Ordering::Relaxed) {
         return Ok(());
     }
@@ -428,4 +586,16 @@ fn run_demo(c: &mut Console, world: &sim_plant::World, stop: &AtomicBool) -> Res
     }
     println!("demo done; showing live status (Ctrl-C stops)");
     Ok(())
+}
+
+/// The demo's gripper point: 2 m ahead of the start pose, 0.3 m to its left, 0.9 m above
+/// the floor (in R_A).
+pub fn demo_point(start: Pose2) -> [f64; 3] {
+    let (s, c) = start.theta.sin_cos();
+    let (ahead, left) = (2.0, 0.3);
+    [
+        start.x + c * ahead - s * left,
+        start.y + s * ahead + c * left,
+        0.9,
+    ]
 }

@@ -1,0 +1,423 @@
+//! The request plumbing both piloting agents share: the server side of a request topic
+//! (check, one report per id, status), the client side towards a peer agent, request ids,
+//! and the leased TARGET an agent keeps renewing to its operative layer.
+//!
+//! Requests and reports are correlated publish-subscribe (`<agent>/request`,
+//! `<agent>/report`): a requester publishes a [`Request`] with its own id and a deadline and
+//! waits for the [`Report`] with that id. It works the same through the network gateway
+//! (a Zenoh key per topic), which iceoryx2's request-response would not, and a requester
+//! that restarts loses nothing it still needs: the deadline bounds every wait.
+
+use iceoryx2::node::Node;
+use rt_core::frames::{
+    AgentStatus, ArmCommand, BaseCommand, Header, Report, Request, detail, frame_ref, mode,
+    outcome, request,
+};
+use rt_core::services::{self, Ipc, Pub, ServiceError, Sub, Topic};
+
+/// A request stamped longer ago than this at receipt is stale (ns).
+pub const REQUEST_MAX_AGE_NS: u64 = 1_000_000_000;
+/// A leased operative target is renewed this often (the lease is 300 ms) (ns).
+pub const RENEW_PERIOD_NS: u64 = 50_000_000;
+/// Agents publish their status this often (ns).
+pub const STATUS_PERIOD_NS: u64 = 200_000_000;
+/// A peer whose newest frame is older than this is missing (ns).
+pub const PEER_TIMEOUT_NS: u64 = 1_000_000_000;
+/// After a deadline, a layer's own TIMEOUT report is awaited this long (ns).
+pub const REPORT_GRACE_NS: u64 = 1_000_000_000;
+/// A request is sent again (same id, fresh stamp) this often until its report arrives: a
+/// sample published while the server's subscriber connects can be lost, and the server
+/// takes each (requester, id) once (ns).
+pub const RESEND_PERIOD_NS: u64 = 200_000_000;
+
+/// How many target values each request kind uses.
+fn target_len(kind: u32) -> Option<usize> {
+    match kind {
+        request::MOVE_GRIPPER_POINT | request::PLACE_BASE | request::MOVE_BASE => Some(3),
+        request::MOVE_GRIPPER_POSE => Some(16),
+        request::MOVE_JOINTS => Some(6),
+        request::GRIPPER_OPEN | request::GRIPPER_CLOSE => Some(0),
+        request::CANCEL => Some(1),
+        _ => None,
+    }
+}
+
+/// Checks the fields every request must have right, whatever its kind: a non-zero id, a
+/// known kind and frame, finite values, a speed in [0, 1], a fresh stamp and a deadline
+/// ahead. Returns the [`detail`] code of the first failure.
+pub fn check_request(req: &Request, now_ns: u64) -> Result<(), u32> {
+    let n = target_len(req.kind).ok_or(detail::UNKNOWN_KIND)?;
+    if req.id == 0 || req.frame > frame_ref::MANIPULATOR {
+        return Err(detail::OUT_OF_RANGE);
+    }
+    if !req.target[..n].iter().all(|v| v.is_finite()) || !req.speed.is_finite() {
+        return Err(detail::NOT_FINITE);
+    }
+    if !(0.0..=1.0).contains(&req.speed) {
+        return Err(detail::OUT_OF_RANGE);
+    }
+    let stamp = req.header.stamp_ns;
+    let stale = now_ns > stamp && now_ns - stamp > REQUEST_MAX_AGE_NS;
+    let future = stamp > now_ns && stamp - now_ns > REQUEST_MAX_AGE_NS;
+    if stale || future || req.deadline_ns <= now_ns {
+        return Err(detail::STALE);
+    }
+    Ok(())
+}
+
+/// The one report that ends `req`.
+pub fn report_for(
+    req: &Request,
+    outcome: u32,
+    detail: u32,
+    result: [f64; 6],
+    error: f64,
+    elapsed_s: f64,
+) -> Report {
+    Report {
+        header: Header::default(),
+        request_id: req.id,
+        requester: req.header.sender,
+        kind: req.kind,
+        outcome,
+        detail,
+        result,
+        error,
+        elapsed: elapsed_s,
+    }
+}
+
+/// Request ids unique per process: the process id in the high bits, a counter below.
+#[derive(Debug, Clone)]
+pub struct IdSource {
+    next: u64,
+}
+
+impl Default for IdSource {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl IdSource {
+    /// Ids for this process.
+    pub fn new() -> Self {
+        let pid = u64::from(std::process::id()) & 0x3F_FFFF;
+        let t = rt_core::cycle::now_ns() & 0xFF_FFFF;
+        Self {
+            next: (pid << 40) | (t << 16) | 1,
+        }
+    }
+
+    /// The next id (never 0).
+    pub fn next_id(&mut self) -> u64 {
+        let id = self.next;
+        self.next = self.next.wrapping_add(1).max(1);
+        id
+    }
+}
+
+/// The serving side of an agent: its request subscriber, report and status publishers.
+pub struct Server {
+    sender: u32,
+    requests: Sub<Request>,
+    reports: Pub<Report>,
+    status: Pub<AgentStatus>,
+    seen: heapless::Deque<(u32, u64), 32>,
+    seq: u64,
+    status_seq: u64,
+    last_status_ns: u64,
+    /// Requests received since start.
+    pub received: u64,
+    /// Requests refused since start.
+    pub rejected: u64,
+}
+
+impl Server {
+    /// Opens the ports of agent `sender` on topics `Rq` (requests), `Rp` (reports) and
+    /// `St` (status).
+    pub fn open<Rq, Rp, St>(
+        node: &Node<Ipc>,
+        robot: &str,
+        sender: u32,
+    ) -> Result<Self, ServiceError>
+    where
+        Rq: Topic<Frame = Request>,
+        Rp: Topic<Frame = Report>,
+        St: Topic<Frame = AgentStatus>,
+    {
+        Ok(Self {
+            sender,
+            requests: services::subscriber::<Rq>(node, robot)?,
+            reports: services::publisher::<Rp>(node, robot)?,
+            status: services::publisher::<St>(node, robot)?,
+            seen: heapless::Deque::new(),
+            seq: 0,
+            status_seq: 0,
+            last_status_ns: 0,
+            received: 0,
+            rejected: 0,
+        })
+    }
+
+    /// The next request that is not a duplicate (same requester and id as one already
+    /// taken), oldest first. It is not checked yet: see [`check_request`].
+    pub fn next_request(&mut self) -> Option<Request> {
+        while let Ok(Some(sample)) = self.requests.receive() {
+            let r = *sample.payload();
+            let key = (r.header.sender, r.id);
+            if r.kind == request::NONE || self.seen.iter().any(|k| *k == key) {
+                continue;
+            }
+            if self.seen.is_full() {
+                self.seen.pop_front();
+            }
+            let _ = self.seen.push_back(key);
+            self.received += 1;
+            return Some(r);
+        }
+        None
+    }
+
+    /// Publishes a report (stamped now, from this agent).
+    pub fn report(&mut self, now_ns: u64, mut r: Report) {
+        self.seq += 1;
+        r.header = Header::new(self.sender, self.seq, now_ns);
+        if r.outcome == outcome::REJECTED {
+            self.rejected += 1;
+        }
+        let _ = services::publish(&self.reports, r);
+    }
+
+    /// Publishes the agent's status every [`STATUS_PERIOD_NS`]; `busy` selects mode
+    /// TARGET (a request runs) or IDLE.
+    pub fn status(&mut self, now_ns: u64, busy: bool, steps: u64) {
+        if now_ns.saturating_sub(self.last_status_ns) < STATUS_PERIOD_NS {
+            return;
+        }
+        self.last_status_ns = now_ns;
+        self.status_seq += 1;
+        let s = AgentStatus {
+            header: Header::new(self.sender, self.status_seq, now_ns),
+            cycles: steps,
+            rejected: self.rejected,
+            mode: if busy { mode::TARGET } else { mode::IDLE },
+            ..AgentStatus::default()
+        };
+        let _ = services::publish(&self.status, s);
+    }
+}
+
+/// The requesting side towards a peer agent (PLARA → PLMRA): request publisher, report
+/// subscriber, and the peer's status to know it runs.
+pub struct Client {
+    requests: Pub<Request>,
+    reports: Sub<Report>,
+    status: Sub<AgentStatus>,
+    last_status_ns: Option<u64>,
+    pending: Option<(Request, u64)>,
+}
+
+impl Client {
+    /// Opens the ports on the peer's topics `Rq`, `Rp`, `St`.
+    pub fn open<Rq, Rp, St>(node: &Node<Ipc>, robot: &str) -> Result<Self, ServiceError>
+    where
+        Rq: Topic<Frame = Request>,
+        Rp: Topic<Frame = Report>,
+        St: Topic<Frame = AgentStatus>,
+    {
+        Ok(Self {
+            requests: services::publisher::<Rq>(node, robot)?,
+            reports: services::subscriber::<Rp>(node, robot)?,
+            status: services::subscriber::<St>(node, robot)?,
+            last_status_ns: None,
+            pending: None,
+        })
+    }
+
+    /// Notes the peer's status frames and re-sends the pending request when due (call
+    /// every step).
+    pub fn poll(&mut self, now_ns: u64) {
+        if services::take_newest(&self.status).is_some() {
+            self.last_status_ns = Some(now_ns);
+        }
+        if let Some((mut req, sent)) = self.pending
+            && now_ns.saturating_sub(sent) >= RESEND_PERIOD_NS
+        {
+            req.header.stamp_ns = now_ns;
+            req.header.seq += 1;
+            let _ = services::publish(&self.requests, req);
+            self.pending = Some((req, now_ns));
+        }
+    }
+
+    /// True when the peer published its status within [`PEER_TIMEOUT_NS`].
+    pub fn present(&self, now_ns: u64) -> bool {
+        self.last_status_ns
+            .is_some_and(|t| now_ns.saturating_sub(t) <= PEER_TIMEOUT_NS)
+    }
+
+    /// Sends a request, and again every [`RESEND_PERIOD_NS`] until its report arrives
+    /// (one request pending at a time; a new one replaces it).
+    pub fn send(&mut self, req: Request) {
+        let _ = services::publish(&self.requests, req);
+        self.pending = Some((req, req.header.stamp_ns));
+    }
+
+    /// Sends a request once (a CANCEL, which needs no follow-up).
+    pub fn send_once(&mut self, req: Request) {
+        let _ = services::publish(&self.requests, req);
+    }
+
+    /// The report for request `id` from `requester`, if it arrived (others are dropped).
+    pub fn report_for(&mut self, requester: u32, id: u64) -> Option<Report> {
+        let mut found = None;
+        while let Ok(Some(s)) = self.reports.receive() {
+            let r = *s.payload();
+            if r.request_id == id && r.requester == requester {
+                found = Some(r);
+            }
+        }
+        if found.is_some() && self.pending.is_some_and(|(p, _)| p.id == id) {
+            self.pending = None;
+        }
+        found
+    }
+
+    /// Forgets the pending request (it was cancelled).
+    pub fn forget(&mut self) {
+        self.pending = None;
+    }
+}
+
+/// A command that can be renewed as a leased target (a fresh header each time).
+pub trait TargetCommand:
+    Copy + core::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static
+{
+    /// Sets the command's header.
+    fn set_header(&mut self, header: Header);
+}
+
+impl TargetCommand for BaseCommand {
+    fn set_header(&mut self, header: Header) {
+        self.header = header;
+    }
+}
+
+impl TargetCommand for ArmCommand {
+    fn set_header(&mut self, header: Header) {
+        self.header = header;
+    }
+}
+
+/// A TARGET given to an operative layer, renewed every [`RENEW_PERIOD_NS`] (its lease)
+/// until its report arrives. Dropping it stops the renewals: the layer then stops by
+/// itself within the lease.
+#[derive(Debug, Clone, Copy)]
+pub struct LeasedTarget<C> {
+    /// The command (its request id is the operative request id).
+    pub cmd: C,
+    /// The operative request id.
+    pub op_id: u64,
+    last_sent_ns: Option<u64>,
+}
+
+impl<C: TargetCommand> LeasedTarget<C> {
+    /// A target not sent yet.
+    pub fn new(cmd: C, op_id: u64) -> Self {
+        Self {
+            cmd,
+            op_id,
+            last_sent_ns: None,
+        }
+    }
+
+    /// Sends it when due (first call, then every [`RENEW_PERIOD_NS`]).
+    pub fn renew(&mut self, now_ns: u64, sender: u32, seq: &mut u64, publisher: &Pub<C>) {
+        if self
+            .last_sent_ns
+            .is_some_and(|t| now_ns.saturating_sub(t) < RENEW_PERIOD_NS)
+        {
+            return;
+        }
+        *seq += 1;
+        let mut c = self.cmd;
+        c.set_header(Header::new(sender, *seq, now_ns));
+        let _ = services::publish(publisher, c);
+        self.last_sent_ns = Some(now_ns);
+    }
+}
+
+/// The report of an operative layer for `op_id`, if it arrived (others are dropped).
+pub fn operative_report(reports: &Sub<Report>, sender: u32, op_id: u64) -> Option<Report> {
+    let mut found = None;
+    while let Ok(Some(s)) = reports.receive() {
+        let r = *s.payload();
+        if r.request_id == op_id && r.requester == sender {
+            found = Some(r);
+        }
+    }
+    found
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const S: u64 = 1_000_000_000;
+
+    fn req(kind: u32) -> Request {
+        Request {
+            header: Header::new(1, 1, 10 * S),
+            id: 5,
+            deadline_ns: 20 * S,
+            kind,
+            ..Request::default()
+        }
+    }
+
+    #[test]
+    fn requests_are_checked_before_anything_moves() {
+        let now = 10 * S;
+        assert_eq!(
+            check_request(&req(request::MOVE_GRIPPER_POINT), now),
+            Ok(())
+        );
+        assert_eq!(check_request(&req(99), now), Err(detail::UNKNOWN_KIND));
+        let mut r = req(request::MOVE_GRIPPER_POINT);
+        r.target[1] = f64::NAN;
+        assert_eq!(check_request(&r, now), Err(detail::NOT_FINITE));
+        // A NaN beyond the values the kind uses does not matter.
+        let mut r = req(request::MOVE_GRIPPER_POINT);
+        r.target[5] = f64::NAN;
+        assert_eq!(check_request(&r, now), Ok(()));
+        let mut r = req(request::MOVE_JOINTS);
+        r.id = 0;
+        assert_eq!(check_request(&r, now), Err(detail::OUT_OF_RANGE));
+        let mut r = req(request::MOVE_JOINTS);
+        r.frame = 7;
+        assert_eq!(check_request(&r, now), Err(detail::OUT_OF_RANGE));
+        let mut r = req(request::MOVE_JOINTS);
+        r.speed = 1.5;
+        assert_eq!(check_request(&r, now), Err(detail::OUT_OF_RANGE));
+        let mut r = req(request::MOVE_JOINTS);
+        r.deadline_ns = 0;
+        assert_eq!(
+            check_request(&r, now),
+            Err(detail::STALE),
+            "a deadline is required"
+        );
+        assert_eq!(
+            check_request(&req(request::GRIPPER_OPEN), now + 2 * S),
+            Err(detail::STALE)
+        );
+    }
+
+    #[test]
+    fn ids_are_never_zero_and_do_not_repeat() {
+        let mut ids = IdSource::new();
+        let a = ids.next_id();
+        let b = ids.next_id();
+        assert!(a != 0 && b != 0 && a != b);
+    }
+}

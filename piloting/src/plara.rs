@@ -1,0 +1,618 @@
+//! PLARA, the piloting layer of the manipulator (paper §6.4): sensor processing (joints,
+//! effort, gripper state), position calculation (DKM, IKM, workspace test), and the
+//! requests that move the gripper, as in the cooperative mission of §7.2.
+//!
+//! Requests it serves (`plara/request`, one report each on `plara/report`):
+//! - MOVE_GRIPPER_POINT(p): the position-only IKM from the current configuration gives a
+//!   joint target; OLARA moves there as a leased TARGET. When p is outside the current
+//!   workspace and the request allows it (`ALLOW_BASE_MOVE`), PLARA asks PLMRA for a base
+//!   placement (PLACE_BASE, same deadline), waits for its report, then solves again from
+//!   the new base pose and moves the arm. Without PLMRA, or when the base move fails, the
+//!   request ends with PLMRA's outcome (or UNREACHABLE/LIMIT from the IKM).
+//! - MOVE_GRIPPER_POSE(T): the 6-D IKM, nearest solution; outside the workspace as above
+//!   (the base is placed for the pose's position, then the 6-D IKM is tried again).
+//! - MOVE_JOINTS(q), GRIPPER_OPEN, GRIPPER_CLOSE, CANCEL(id).
+//!
+//! Points and poses in R_B or R_M are relative to the base pose when the request is
+//! accepted: they are turned into R_A once, so a base move keeps the same target.
+//!
+//! DONE comes after OLARA's own DONE once the gripper has settled: O_E from the DKM of the
+//! measured joints is within [`POSITION_TOLERANCE`] of the target (detail NONE), or
+//! [`SETTLE_TIME_NS`] passed (detail INACCURATE if still farther). The result is O_E in the
+//! request's frame and the error its distance from the target.
+
+use crate::link::{
+    Client, IdSource, LeasedTarget, PEER_TIMEOUT_NS, REPORT_GRACE_NS, Server, check_request,
+    operative_report, report_for,
+};
+use iceoryx2::node::Node;
+use nalgebra::{Matrix4, Vector3, Vector4};
+use rt_core::config::KnowledgeBase;
+use rt_core::cycle::now_ns;
+use rt_core::frames::{
+    ARM_JOINTS, ArmCommand, ArmState, BaseState, Header, Report, Request, arm_cmd, detail,
+    frame_ref, gripper, outcome, request, request_option,
+};
+use rt_core::kinematics::ik::IkError;
+use rt_core::kinematics::{Ulm, base_transform, manipulator_transform, position, rigid_inverse};
+use rt_core::odometry::Pose2;
+use rt_core::services::{
+    self, ArmCommandTopic, ArmReportTopic, ArmStateTopic, BaseStateTopic, Ipc, PlaraReportTopic,
+    PlaraRequestTopic, PlaraStatusTopic, PlmraReportTopic, PlmraRequestTopic, PlmraStatusTopic,
+    Pub, Sub,
+};
+
+/// A gripper move is DONE when O_E is this close to the target (m).
+pub const POSITION_TOLERANCE: f64 = 1e-3;
+
+/// After OLARA's DONE, PLARA waits at most this long for the joints to settle (ns).
+pub const SETTLE_TIME_NS: u64 = 1_000_000_000;
+
+/// A Cartesian move is solved again from the measured state at most this many times when
+/// O_E settles outside [`POSITION_TOLERANCE`] (the base pose moved under it).
+pub const MAX_CORRECTIONS: u32 = 2;
+
+/// After a base move the arm is solved once the base is still (|v| < 1 mm/s, |ω| <
+/// 0.06°/s) for this long, or [`SETTLE_TIME_NS`] passed (ns).
+pub const BASE_STILL_NS: u64 = 200_000_000;
+
+/// The gripper command is sent again this often until the state shows it done (ns).
+pub const GRIPPER_RESEND_NS: u64 = 200_000_000;
+
+/// What the running request waits for.
+#[derive(Debug, Clone, Copy)]
+#[allow(clippy::large_enum_variant)] // one per agent, never moved in a hot path
+enum Phase {
+    /// The arm moves to a joint target; `settle_since` once OLARA reported DONE.
+    Arm {
+        target: LeasedTarget<ArmCommand>,
+        settle_since: Option<u64>,
+    },
+    /// PLMRA places the base (request `id`).
+    Base { id: u64 },
+    /// The base has arrived and coasts to rest; still since `still_since`.
+    BaseSettle {
+        since: u64,
+        still_since: Option<u64>,
+    },
+    /// The gripper opens or closes to `want`.
+    Gripper { want: u32, last_sent_ns: u64 },
+}
+
+/// The goal of the running request, in R_A where it is Cartesian.
+#[derive(Debug, Clone, Copy)]
+enum Goal {
+    /// O_E at this point of R_A.
+    Point(Vector3<f64>),
+    /// R_E at this pose of R_A.
+    Pose(Matrix4<f64>),
+    /// The joints at q.
+    Joints([f64; ARM_JOINTS]),
+    /// The gripper open or closed.
+    Gripper,
+}
+
+/// The running request.
+struct Job {
+    req: Request,
+    accepted_ns: u64,
+    /// ᴬT_B at acceptance, to express the result in the request's frame.
+    frame_at_accept: Matrix4<f64>,
+    goal: Goal,
+    phase: Phase,
+    base_moved: bool,
+    corrections: u32,
+}
+
+/// The PLARA agent with its ports.
+pub struct Plara {
+    kb: KnowledgeBase,
+    ulm: Ulm,
+    server: Server,
+    plmra: Client,
+    arm_state: Sub<ArmState>,
+    base_state: Sub<BaseState>,
+    arm_cmd: Pub<ArmCommand>,
+    arm_report: Sub<Report>,
+    ids: IdSource,
+    seq: u64,
+    steps: u64,
+    arm: Option<(ArmState, u64)>,
+    base: Option<(BaseState, u64)>,
+    job: Option<Job>,
+}
+
+impl Plara {
+    /// Opens PLARA's ports on `node` for `kb.robot_id`.
+    pub fn open(node: &Node<Ipc>, kb: &KnowledgeBase) -> Result<Self, anyhow::Error> {
+        let robot = kb.robot_id.as_str();
+        Ok(Self {
+            ulm: Ulm::new(&kb.arm)?,
+            server: Server::open::<PlaraRequestTopic, PlaraReportTopic, PlaraStatusTopic>(
+                node,
+                robot,
+                kb.agents.plara.id,
+            )?,
+            plmra: Client::open::<PlmraRequestTopic, PlmraReportTopic, PlmraStatusTopic>(
+                node, robot,
+            )?,
+            arm_state: services::subscriber::<ArmStateTopic>(node, robot)?,
+            base_state: services::subscriber::<BaseStateTopic>(node, robot)?,
+            arm_cmd: services::publisher::<ArmCommandTopic>(node, robot)?,
+            arm_report: services::subscriber::<ArmReportTopic>(node, robot)?,
+            ids: IdSource::new(),
+            seq: 0,
+            steps: 0,
+            arm: None,
+            base: None,
+            job: None,
+            kb: kb.clone(),
+        })
+    }
+
+    fn sender(&self) -> u32 {
+        self.kb.agents.plara.id
+    }
+
+    /// The newest arm state, if OLARA publishes.
+    pub fn arm_state(&self) -> Option<&ArmState> {
+        self.arm.as_ref().map(|(s, _)| s)
+    }
+
+    fn arm_present(&self, now: u64) -> bool {
+        self.arm
+            .is_some_and(|(_, t)| now.saturating_sub(t) <= PEER_TIMEOUT_NS)
+    }
+
+    /// The base pose (odometry); the origin of R_A when OLMRA does not run (an arm alone).
+    fn base_pose(&self) -> Pose2 {
+        self.base.map_or(Pose2::default(), |(s, _)| Pose2 {
+            x: s.x,
+            y: s.y,
+            theta: s.theta,
+        })
+    }
+
+    /// ᴬT_M with the current base pose.
+    fn arm_frame(&self) -> Matrix4<f64> {
+        manipulator_transform(&self.kb.base, &self.kb.arm, self.base_pose())
+    }
+
+    /// O_E in R_A from the measured joints and the base pose (eq. 8).
+    pub fn gripper_position(&self) -> Option<Vector3<f64>> {
+        let q = self.arm_state()?.q;
+        Some(position(&(self.arm_frame() * self.ulm.dkm(&q))))
+    }
+
+    /// One step: sensors, requests, the running job, status.
+    pub fn step(&mut self) {
+        let now = now_ns();
+        self.steps += 1;
+        if let Some(s) = services::take_newest(&self.arm_state) {
+            self.arm = Some((s, now));
+        }
+        if let Some(s) = services::take_newest(&self.base_state) {
+            self.base = Some((s, now));
+        }
+        self.plmra.poll(now);
+        while let Some(req) = self.server.next_request() {
+            self.request(now, req);
+        }
+        self.follow(now);
+        self.server.status(now, self.job.is_some(), self.steps);
+    }
+
+    /// Ends the running request (end of the process): OLARA gets a STOP.
+    pub fn shutdown(&mut self) {
+        if let Some(job) = self.job.take() {
+            let now = now_ns();
+            self.send_arm(now, arm_cmd::STOP);
+            self.end(now, &job, outcome::ABORTED, detail::STOPPED);
+        }
+    }
+
+    fn send_arm(&mut self, now: u64, kind: u32) {
+        self.seq += 1;
+        let cmd = ArmCommand {
+            header: Header::new(self.sender(), self.seq, now),
+            kind,
+            ..ArmCommand::default()
+        };
+        let _ = services::publish(&self.arm_cmd, cmd);
+    }
+
+    fn refuse(&mut self, now: u64, req: &Request, outcome: u32, why: u32) {
+        let r = report_for(req, outcome, why, [0.0; 6], 0.0, 0.0);
+        self.server.report(now, r);
+    }
+
+    /// Reports the end of `job` with the measured result.
+    fn end(&mut self, now: u64, job: &Job, outcome: u32, why: u32) {
+        let elapsed = now.saturating_sub(job.accepted_ns) as f64 * 1e-9;
+        let (result, error) = self.result(job);
+        let r = report_for(&job.req, outcome, why, result, error, elapsed);
+        self.server.report(now, r);
+    }
+
+    /// The measured result of a job and its error: O_E in the request's frame for
+    /// Cartesian goals, the joints for joint goals.
+    fn result(&self, job: &Job) -> ([f64; 6], f64) {
+        let Some(a) = self.arm_state() else {
+            return ([0.0; 6], f64::NAN);
+        };
+        match job.goal {
+            Goal::Joints(q) => {
+                let e = (0..ARM_JOINTS)
+                    .map(|k| (a.q[k] - q[k]).abs())
+                    .fold(0.0, f64::max);
+                (a.q, e)
+            }
+            Goal::Point(p) => self.cartesian_result(job, &p),
+            Goal::Pose(t) => self.cartesian_result(job, &position(&t)),
+            Goal::Gripper => ([f64::from(a.gripper), 0.0, 0.0, 0.0, 0.0, 0.0], 0.0),
+        }
+    }
+
+    fn cartesian_result(&self, job: &Job, goal_a: &Vector3<f64>) -> ([f64; 6], f64) {
+        let Some(o_a) = self.gripper_position() else {
+            return ([0.0; 6], f64::NAN);
+        };
+        let error = (o_a - goal_a).norm();
+        // Back into the request's frame, at the base pose of acceptance.
+        let mut to_frame = rigid_inverse(&job.frame_at_accept);
+        if job.req.frame == frame_ref::MANIPULATOR {
+            to_frame =
+                rigid_inverse(&rt_core::kinematics::mount_transform(&self.kb.arm)) * to_frame;
+        }
+        if job.req.frame == frame_ref::ABSOLUTE {
+            to_frame = Matrix4::identity();
+        }
+        let o = (to_frame * Vector4::new(o_a.x, o_a.y, o_a.z, 1.0)).xyz();
+        ([o.x, o.y, o.z, 0.0, 0.0, 0.0], error)
+    }
+
+    fn request(&mut self, now: u64, req: Request) {
+        let served = matches!(
+            req.kind,
+            request::MOVE_GRIPPER_POINT
+                | request::MOVE_GRIPPER_POSE
+                | request::MOVE_JOINTS
+                | request::GRIPPER_OPEN
+                | request::GRIPPER_CLOSE
+                | request::CANCEL
+        );
+        let ok = check_request(&req, now).and(if served {
+            Ok(())
+        } else {
+            Err(detail::UNKNOWN_KIND)
+        });
+        if let Err(why) = ok {
+            return self.refuse(now, &req, outcome::REJECTED, why);
+        }
+        if req.kind == request::CANCEL {
+            let id = req.target[0] as u64;
+            return match self.job.take() {
+                Some(job) if job.req.id == id => {
+                    self.stop_job(now, &job);
+                    self.end(now, &job, outcome::ABORTED, detail::CANCELLED);
+                    self.refuse(now, &req, outcome::DONE, detail::NONE);
+                }
+                other => {
+                    self.job = other;
+                    self.refuse(now, &req, outcome::REJECTED, detail::OUT_OF_RANGE);
+                }
+            };
+        }
+        if !self.arm_present(now) {
+            return self.refuse(now, &req, outcome::REJECTED, detail::PEER_MISSING);
+        }
+        let frame_at_accept = base_transform(&self.kb.base, self.base_pose());
+        let goal = match self.goal(&req, &frame_at_accept) {
+            Ok(g) => g,
+            Err(why) => return self.refuse(now, &req, outcome::REJECTED, why),
+        };
+        if let Some(old) = self.job.take() {
+            self.stop_job(now, &old);
+            self.end(now, &old, outcome::ABORTED, detail::SUPERSEDED);
+        }
+        let mut job = Job {
+            req,
+            accepted_ns: now,
+            frame_at_accept,
+            goal,
+            phase: Phase::Gripper {
+                want: gripper::UNKNOWN,
+                last_sent_ns: 0,
+            },
+            base_moved: false,
+            corrections: 0,
+        };
+        match goal {
+            Goal::Gripper => {
+                let (kind, want) = if req.kind == request::GRIPPER_OPEN {
+                    (arm_cmd::GRIPPER_OPEN, gripper::OPEN)
+                } else {
+                    (arm_cmd::GRIPPER_CLOSE, gripper::CLOSED)
+                };
+                self.send_arm(now, kind);
+                job.phase = Phase::Gripper {
+                    want,
+                    last_sent_ns: now,
+                };
+                self.job = Some(job);
+            }
+            _ => self.plan(now, job),
+        }
+    }
+
+    /// The request's goal, Cartesian ones in R_A; a detail code when it is malformed.
+    fn goal(&self, req: &Request, a_t_b: &Matrix4<f64>) -> Result<Goal, u32> {
+        let to_a = match req.frame {
+            frame_ref::BASE => *a_t_b,
+            frame_ref::MANIPULATOR => a_t_b * rt_core::kinematics::mount_transform(&self.kb.arm),
+            _ => Matrix4::identity(),
+        };
+        Ok(match req.kind {
+            request::MOVE_GRIPPER_POINT => {
+                let p = Vector4::new(req.target[0], req.target[1], req.target[2], 1.0);
+                Goal::Point((to_a * p).xyz())
+            }
+            request::MOVE_GRIPPER_POSE => {
+                let t = Matrix4::from_row_slice(&req.target);
+                if let Err(IkError::NotRigid) = self.ulm.ikm(&t, &[0.0; ARM_JOINTS]) {
+                    return Err(detail::NOT_RIGID);
+                }
+                Goal::Pose(to_a * t)
+            }
+            request::MOVE_JOINTS => {
+                let mut q = [0.0; ARM_JOINTS];
+                q.copy_from_slice(&req.target[..ARM_JOINTS]);
+                Goal::Joints(q)
+            }
+            _ => Goal::Gripper,
+        })
+    }
+
+    /// Solves the goal from the current base pose and configuration, and starts the arm
+    /// move, a base placement, or ends the request.
+    fn plan(&mut self, now: u64, mut job: Job) {
+        let q_now = self.arm_state().map_or([0.0; ARM_JOINTS], |a| a.q);
+        let m_t_a = rigid_inverse(&self.arm_frame());
+        let solved: Result<[f64; ARM_JOINTS], IkError> = match job.goal {
+            Goal::Joints(q) => {
+                if self.ulm.within_limits(&q) {
+                    Ok(q)
+                } else {
+                    Err(IkError::OutsideJointLimits)
+                }
+            }
+            Goal::Point(p_a) => {
+                let p_m = (m_t_a * Vector4::new(p_a.x, p_a.y, p_a.z, 1.0)).xyz();
+                self.ulm.ikm_point(&p_m, &q_now).map(|s| s.q)
+            }
+            Goal::Pose(t_a) => self
+                .ulm
+                .ikm(&(m_t_a * t_a), &q_now)
+                .and_then(|s| s.first().copied().ok_or(IkError::OutOfReach)),
+            Goal::Gripper => unreachable!("gripper jobs are not planned"),
+        };
+        match solved {
+            Ok(q) => {
+                let op_id = self.ids.next_id();
+                let v_max = if job.req.speed > 0.0 {
+                    self.kb.arm.v_max.map(|v| v * job.req.speed)
+                } else {
+                    [0.0; ARM_JOINTS]
+                };
+                let cmd = ArmCommand {
+                    kind: arm_cmd::TARGET,
+                    q,
+                    v_max,
+                    request_id: op_id,
+                    deadline_ns: job.req.deadline_ns,
+                    ..ArmCommand::default()
+                };
+                job.phase = Phase::Arm {
+                    target: LeasedTarget::new(cmd, op_id),
+                    settle_since: None,
+                };
+                self.job = Some(job);
+            }
+            Err(e) => {
+                let cartesian = matches!(job.goal, Goal::Point(_) | Goal::Pose(_));
+                let may_move = job.req.options & request_option::ALLOW_BASE_MOVE != 0;
+                let (o, why) = ik_failure(e);
+                if cartesian && may_move && !job.base_moved && o != outcome::REJECTED {
+                    if !self.plmra.present(now) {
+                        return self.end(now, &job, o, detail::PEER_MISSING);
+                    }
+                    let p = match job.goal {
+                        Goal::Point(p) => p,
+                        Goal::Pose(t) => position(&t),
+                        _ => unreachable!(),
+                    };
+                    let id = self.ids.next_id();
+                    self.seq += 1;
+                    self.plmra.send(Request {
+                        header: Header::new(self.sender(), self.seq, now),
+                        id,
+                        deadline_ns: job.req.deadline_ns,
+                        kind: request::PLACE_BASE,
+                        frame: frame_ref::ABSOLUTE,
+                        target: [
+                            p.x, p.y, p.z, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                            0.0, 0.0,
+                        ],
+                        speed: job.req.speed,
+                        ..Request::default()
+                    });
+                    tracing::info!(
+                        "PLARA: ({:.3}, {:.3}, {:.3}) is outside the workspace ({e}): asking PLMRA to place the base",
+                        p.x,
+                        p.y,
+                        p.z
+                    );
+                    job.phase = Phase::Base { id };
+                    self.job = Some(job);
+                } else {
+                    self.end(now, &job, o, why);
+                }
+            }
+        }
+    }
+
+    /// Stops what a job moves (superseded, cancelled, shut down).
+    fn stop_job(&mut self, now: u64, job: &Job) {
+        match job.phase {
+            Phase::Arm { .. } | Phase::Gripper { .. } => self.send_arm(now, arm_cmd::STOP),
+            Phase::BaseSettle { .. } => {}
+            Phase::Base { id } => {
+                self.seq += 1;
+                let mut target = [0.0; 16];
+                target[0] = id as f64;
+                self.plmra.forget();
+                self.plmra.send_once(Request {
+                    header: Header::new(self.sender(), self.seq, now),
+                    id: self.ids.next_id(),
+                    deadline_ns: now + 1_000_000_000,
+                    kind: request::CANCEL,
+                    target,
+                    ..Request::default()
+                });
+            }
+        }
+    }
+
+    fn follow(&mut self, now: u64) {
+        let Some(mut job) = self.job.take() else {
+            return;
+        };
+        let sender = self.sender();
+        if !self.arm_present(now) {
+            return self.end(now, &job, outcome::ABORTED, detail::PEER_MISSING);
+        }
+        let overdue = now > job.req.deadline_ns.saturating_add(REPORT_GRACE_NS);
+        match &mut job.phase {
+            Phase::Arm {
+                target,
+                settle_since,
+            } => {
+                if settle_since.is_none() {
+                    target.renew(now, sender, &mut self.seq, &self.arm_cmd);
+                    match operative_report(&self.arm_report, sender, target.op_id) {
+                        Some(op) if op.outcome == outcome::DONE => *settle_since = Some(now),
+                        Some(op) => return self.end(now, &job, op.outcome, op.detail),
+                        None if overdue => {
+                            self.send_arm(now, arm_cmd::STOP);
+                            return self.end(now, &job, outcome::TIMEOUT, detail::DEADLINE);
+                        }
+                        None => {}
+                    }
+                }
+                if let Some(since) = *settle_since {
+                    let (_, error) = self.result(&job);
+                    let tolerance = match job.goal {
+                        Goal::Joints(_) => operative::olara::REACHED_TOLERANCE,
+                        _ => POSITION_TOLERANCE,
+                    };
+                    if error <= tolerance {
+                        return self.end(now, &job, outcome::DONE, detail::NONE);
+                    }
+                    let still = self
+                        .arm_state()
+                        .is_some_and(|a| a.qd.iter().all(|v| v.abs() < 1e-3));
+                    let cartesian = matches!(job.goal, Goal::Point(_) | Goal::Pose(_));
+                    if cartesian && still && job.corrections < MAX_CORRECTIONS {
+                        // The joints are where they were sent, O_E is not: the base pose
+                        // moved under the arm. Solve again from the measured state.
+                        job.corrections += 1;
+                        tracing::info!(
+                            "PLARA: O_E {:.2} mm off after the move, correcting ({}/{MAX_CORRECTIONS})",
+                            error * 1e3,
+                            job.corrections
+                        );
+                        return self.plan(now, job);
+                    }
+                    if now.saturating_sub(since) > SETTLE_TIME_NS {
+                        return self.end(now, &job, outcome::DONE, detail::INACCURATE);
+                    }
+                }
+            }
+            Phase::Base { id } => {
+                let id = *id;
+                match self.plmra.report_for(sender, id) {
+                    Some(r) if r.outcome == outcome::DONE => {
+                        // Solved again from the new base pose once it is at rest.
+                        job.base_moved = true;
+                        job.phase = Phase::BaseSettle {
+                            since: now,
+                            still_since: None,
+                        };
+                    }
+                    Some(r) => {
+                        let why = if r.detail == detail::NONE {
+                            detail::BASE_FAILED
+                        } else {
+                            r.detail
+                        };
+                        return self.end(now, &job, r.outcome, why);
+                    }
+                    None if overdue || !self.plmra.present(now) => {
+                        let o = if overdue {
+                            (outcome::TIMEOUT, detail::DEADLINE)
+                        } else {
+                            (outcome::ABORTED, detail::PEER_MISSING)
+                        };
+                        self.stop_job(now, &job);
+                        return self.end(now, &job, o.0, o.1);
+                    }
+                    None => {}
+                }
+            }
+            Phase::BaseSettle { since, still_since } => {
+                let still = self
+                    .base
+                    .is_some_and(|(b, _)| b.v.abs() < 1e-3 && b.omega.abs() < 1e-3);
+                *still_since = if still {
+                    still_since.or(Some(now))
+                } else {
+                    None
+                };
+                let rested = still_since.is_some_and(|t| now.saturating_sub(t) >= BASE_STILL_NS);
+                if rested || now.saturating_sub(*since) > SETTLE_TIME_NS {
+                    return self.plan(now, job);
+                }
+            }
+            Phase::Gripper { want, last_sent_ns } => {
+                let state = self.arm_state().map_or(gripper::UNKNOWN, |a| a.gripper);
+                if state == *want {
+                    return self.end(now, &job, outcome::DONE, detail::NONE);
+                }
+                if now > job.req.deadline_ns {
+                    self.send_arm(now, arm_cmd::STOP);
+                    return self.end(now, &job, outcome::TIMEOUT, detail::DEADLINE);
+                }
+                if now.saturating_sub(*last_sent_ns) > GRIPPER_RESEND_NS {
+                    *last_sent_ns = now;
+                    let kind = if *want == gripper::OPEN {
+                        arm_cmd::GRIPPER_OPEN
+                    } else {
+                        arm_cmd::GRIPPER_CLOSE
+                    };
+                    self.send_arm(now, kind);
+                }
+            }
+        }
+        self.job = Some(job);
+    }
+}
+
+/// The outcome and detail of an IKM failure.
+pub fn ik_failure(e: IkError) -> (u32, u32) {
+    match e {
+        IkError::NonFinite => (outcome::REJECTED, detail::NOT_FINITE),
+        IkError::NotRigid => (outcome::REJECTED, detail::NOT_RIGID),
+        IkError::OutOfReach => (outcome::UNREACHABLE, detail::OUT_OF_REACH),
+        IkError::OutsideJointLimits => (outcome::LIMIT, detail::OUT_OF_RANGE),
+    }
+}

@@ -1,0 +1,359 @@
+//! PLMRA, the piloting layer of the mobile base (paper §6.3): sensor processing (sonar
+//! belt and laser into obstacle points and a local occupancy grid), the base position in
+//! any frame, and base placement; it asks OLMRA to drive and reports arrival or failure.
+//!
+//! Requests it serves (`plmra/request`, one report each on `plmra/report`):
+//! - PLACE_BASE(point in R_A): when the arm already reaches the point with margin from
+//!   where the base stands, DONE at once without motion; otherwise a New Position from
+//!   [`place_base`], driven to as a leased TARGET of OLMRA, DONE on arrival with the base
+//!   pose. No New Position: UNREACHABLE (HEIGHT, NO_FREE_PLACEMENT → OBSTACLE).
+//! - MOVE_BASE(X_B, Y_B, θ_B in R_A): the same drive, without placement.
+//! - CANCEL(id): the running request ends ABORTED (CANCELLED) and OLMRA gets a STOP; the
+//!   CANCEL itself reports DONE (or REJECTED when no such request runs).
+//!
+//! One request runs at a time; a new one supersedes the running one (ABORTED,
+//! SUPERSEDED). OLMRA's report for the drive is relayed (TIMEOUT, OBSTACLE, REJECTED,
+//! ABORTED keep their detail). When OLMRA stops publishing its state mid-request the
+//! request ends ABORTED with PEER_MISSING; when PLMRA itself dies, the renewals stop and
+//! OLMRA stops within its lease.
+
+use crate::link::{
+    IdSource, LeasedTarget, PEER_TIMEOUT_NS, REPORT_GRACE_NS, Server, check_request,
+    operative_report, report_for,
+};
+use crate::perception::Perception;
+use crate::placement::{
+    PlacementError, PlacementParams, place_base, point_in_manipulator_frame, reachable_with_margin,
+};
+use iceoryx2::node::Node;
+use nalgebra::{Matrix4, Vector3, Vector4};
+use rt_core::config::KnowledgeBase;
+use rt_core::cycle::now_ns;
+use rt_core::frames::{
+    ARM_JOINTS, ArmState, BaseCommand, BaseState, Header, LaserScan, Report, Request, SonarRing,
+    base_cmd, detail, frame_ref, outcome, request,
+};
+use rt_core::kinematics::{Ulm, base_transform, mount_transform, rigid_inverse};
+use rt_core::odometry::Pose2;
+use rt_core::services::{
+    self, ArmStateTopic, BaseCommandTopic, BaseReportTopic, BaseStateTopic, Ipc, LaserTopic,
+    PlmraReportTopic, PlmraRequestTopic, PlmraStatusTopic, Pub, ServiceError, SonarTopic, Sub,
+};
+
+/// The running request.
+struct Job {
+    req: Request,
+    accepted_ns: u64,
+    drive: LeasedTarget<BaseCommand>,
+    goal: Pose2,
+}
+
+/// The PLMRA agent with its ports.
+pub struct Plmra {
+    kb: KnowledgeBase,
+    ulm: Ulm,
+    params: PlacementParams,
+    perception: Perception,
+    server: Server,
+    base_state: Sub<BaseState>,
+    arm_state: Sub<ArmState>,
+    sonar: Sub<SonarRing>,
+    laser: Sub<LaserScan>,
+    base_cmd: Pub<BaseCommand>,
+    base_report: Sub<Report>,
+    ids: IdSource,
+    seq: u64,
+    steps: u64,
+    state: Option<(BaseState, u64)>,
+    q: [f64; ARM_JOINTS],
+    job: Option<Job>,
+}
+
+impl Plmra {
+    /// Opens PLMRA's ports on `node` for `kb.robot_id`.
+    pub fn open(node: &Node<Ipc>, kb: &KnowledgeBase) -> Result<Self, anyhow::Error> {
+        let robot = kb.robot_id.as_str();
+        let sender = kb.agents.plmra.id;
+        let open = |e: ServiceError| anyhow::anyhow!(e);
+        Ok(Self {
+            ulm: Ulm::new(&kb.arm)?,
+            params: PlacementParams::from_kb(kb),
+            perception: Perception::new(kb),
+            server: Server::open::<PlmraRequestTopic, PlmraReportTopic, PlmraStatusTopic>(
+                node, robot, sender,
+            )
+            .map_err(open)?,
+            base_state: services::subscriber::<BaseStateTopic>(node, robot).map_err(open)?,
+            arm_state: services::subscriber::<ArmStateTopic>(node, robot).map_err(open)?,
+            sonar: services::subscriber::<SonarTopic>(node, robot).map_err(open)?,
+            laser: services::subscriber::<LaserTopic>(node, robot).map_err(open)?,
+            base_cmd: services::publisher::<BaseCommandTopic>(node, robot).map_err(open)?,
+            base_report: services::subscriber::<BaseReportTopic>(node, robot).map_err(open)?,
+            ids: IdSource::new(),
+            seq: 0,
+            steps: 0,
+            state: None,
+            q: [0.0; ARM_JOINTS],
+            job: None,
+            kb: kb.clone(),
+        })
+    }
+
+    fn sender(&self) -> u32 {
+        self.kb.agents.plmra.id
+    }
+
+    /// The base pose from odometry (R_A), if OLMRA publishes.
+    pub fn pose(&self) -> Option<Pose2> {
+        self.state.map(|(s, _)| Pose2 {
+            x: s.x,
+            y: s.y,
+            theta: s.theta,
+        })
+    }
+
+    /// The base frame R_B expressed in another frame (paper §6.3, "position of the base
+    /// in any frame"): ᴬT_B for `ABSOLUTE` (eq. 9, from odometry), the identity for
+    /// `BASE`, ᴹT_B = (ᴮT_M)⁻¹ for `MANIPULATOR` (eq. 10).
+    pub fn base_frame_in(&self, frame: u32) -> Option<Matrix4<f64>> {
+        let pose = self.pose()?;
+        Some(match frame {
+            frame_ref::ABSOLUTE => base_transform(&self.kb.base, pose),
+            frame_ref::BASE => Matrix4::identity(),
+            _ => rigid_inverse(&mount_transform(&self.kb.arm)),
+        })
+    }
+
+    /// The sensor processing (obstacle points, occupancy grid).
+    pub fn perception(&self) -> &Perception {
+        &self.perception
+    }
+
+    fn base_present(&self, now: u64) -> bool {
+        self.state
+            .is_some_and(|(_, t)| now.saturating_sub(t) <= PEER_TIMEOUT_NS)
+    }
+
+    /// One step of the agent: sensors, requests, the running drive, status.
+    pub fn step(&mut self) {
+        let now = now_ns();
+        self.steps += 1;
+        if let Some(s) = services::take_newest(&self.base_state) {
+            self.state = Some((s, now));
+        }
+        if let Some(a) = services::take_newest(&self.arm_state) {
+            self.q = a.q;
+        }
+        if let Some(pose) = self.pose() {
+            if let Some(ring) = services::take_newest(&self.sonar) {
+                self.perception.update_sonar(&ring, pose);
+            }
+            if let Some(scan) = services::take_newest(&self.laser) {
+                self.perception.update_laser(&scan, pose, now);
+            }
+        }
+        while let Some(req) = self.server.next_request() {
+            self.request(now, req);
+        }
+        self.follow(now);
+        self.server.status(now, self.job.is_some(), self.steps);
+    }
+
+    /// Stops the running drive (end of the process): OLMRA gets a STOP.
+    pub fn shutdown(&mut self) {
+        if let Some(job) = self.job.take() {
+            let now = now_ns();
+            self.stop_base(now);
+            let r = self.report(&job, now, outcome::ABORTED, detail::STOPPED);
+            self.server.report(now, r);
+        }
+    }
+
+    fn report(&self, job: &Job, now: u64, outcome: u32, why: u32) -> Report {
+        let (result, error) = match self.pose() {
+            Some(p) => (
+                [p.x, p.y, p.theta, 0.0, 0.0, 0.0],
+                (p.x - job.goal.x).hypot(p.y - job.goal.y),
+            ),
+            None => ([0.0; 6], f64::NAN),
+        };
+        let elapsed = now.saturating_sub(job.accepted_ns) as f64 * 1e-9;
+        report_for(&job.req, outcome, why, result, error, elapsed)
+    }
+
+    fn refuse(&mut self, now: u64, req: &Request, outcome: u32, why: u32) {
+        self.server
+            .report(now, report_for(req, outcome, why, [0.0; 6], 0.0, 0.0));
+    }
+
+    fn request(&mut self, now: u64, req: Request) {
+        let served = matches!(
+            req.kind,
+            request::PLACE_BASE | request::MOVE_BASE | request::CANCEL
+        );
+        let ok = check_request(&req, now).and(if served {
+            Ok(())
+        } else {
+            Err(detail::UNKNOWN_KIND)
+        });
+        if let Err(why) = ok {
+            return self.refuse(now, &req, outcome::REJECTED, why);
+        }
+        if req.kind == request::CANCEL {
+            let id = req.target[0] as u64;
+            return match self.job.take() {
+                Some(job) if job.req.id == id => {
+                    self.stop_base(now);
+                    let r = self.report(&job, now, outcome::ABORTED, detail::CANCELLED);
+                    self.server.report(now, r);
+                    self.refuse(now, &req, outcome::DONE, detail::NONE);
+                }
+                other => {
+                    self.job = other;
+                    self.refuse(now, &req, outcome::REJECTED, detail::OUT_OF_RANGE);
+                }
+            };
+        }
+        let Some(pose) = self.pose().filter(|_| self.base_present(now)) else {
+            return self.refuse(now, &req, outcome::REJECTED, detail::PEER_MISSING);
+        };
+        if let Some(old) = self.job.take() {
+            let r = self.report(&old, now, outcome::ABORTED, detail::SUPERSEDED);
+            self.server.report(now, r);
+        }
+        let goal = match req.kind {
+            request::MOVE_BASE => match self.absolute_pose(&req, pose) {
+                Some(g) => g,
+                None => return self.refuse(now, &req, outcome::REJECTED, detail::OUT_OF_RANGE),
+            },
+            _ => {
+                let p = self.absolute_point(&req, pose);
+                let here = point_in_manipulator_frame(&self.kb, pose, &p);
+                if reachable_with_margin(&self.ulm, &here, self.params.margin) {
+                    let job = Job {
+                        req,
+                        accepted_ns: now,
+                        drive: LeasedTarget::new(BaseCommand::default(), 0),
+                        goal: pose,
+                    };
+                    let r = self.report(&job, now, outcome::DONE, detail::NONE);
+                    return self.server.report(now, r);
+                }
+                let grid = self.perception.grid();
+                match place_base(&self.ulm, &self.kb, &p, pose, &self.q, grid, &self.params) {
+                    Ok(placement) => {
+                        tracing::info!(
+                            "PLMRA: New Position ({:.3}, {:.3}, {:.1}°) for ({:.3}, {:.3}, {:.3}), travel {:.2} m, clearance {:.2} m",
+                            placement.pose.x,
+                            placement.pose.y,
+                            placement.pose.theta.to_degrees(),
+                            p.x,
+                            p.y,
+                            p.z,
+                            placement.travel,
+                            placement.clearance
+                        );
+                        placement.pose
+                    }
+                    Err(e) => {
+                        tracing::warn!("PLMRA: no New Position: {e}");
+                        let (o, why) = placement_failure(&e);
+                        return self.refuse(now, &req, o, why);
+                    }
+                }
+            }
+        };
+        let op_id = self.ids.next_id();
+        let cmd = BaseCommand {
+            header: Header::default(),
+            kind: base_cmd::TARGET,
+            target: [goal.x, goal.y, goal.theta],
+            max_speed: if req.speed > 0.0 {
+                req.speed * self.kb.navigation.v_max
+            } else {
+                0.0
+            },
+            request_id: op_id,
+            deadline_ns: req.deadline_ns,
+            ..BaseCommand::default()
+        };
+        self.job = Some(Job {
+            req,
+            accepted_ns: now,
+            drive: LeasedTarget::new(cmd, op_id),
+            goal,
+        });
+    }
+
+    /// The request's point in R_A (BASE and MANIPULATOR frames: at the current pose).
+    fn absolute_point(&self, req: &Request, pose: Pose2) -> Vector3<f64> {
+        let p = Vector4::new(req.target[0], req.target[1], req.target[2], 1.0);
+        let t = base_transform(&self.kb.base, pose);
+        match req.frame {
+            frame_ref::BASE => (t * p).xyz(),
+            frame_ref::MANIPULATOR => (t * mount_transform(&self.kb.arm) * p).xyz(),
+            _ => p.xyz(),
+        }
+    }
+
+    /// A MOVE_BASE goal in R_A (R_B: relative to the current pose; R_M is refused).
+    fn absolute_pose(&self, req: &Request, pose: Pose2) -> Option<Pose2> {
+        let [x, y, theta] = [req.target[0], req.target[1], req.target[2]];
+        match req.frame {
+            frame_ref::ABSOLUTE => Some(Pose2 { x, y, theta }),
+            frame_ref::BASE => {
+                let (s, c) = pose.theta.sin_cos();
+                Some(Pose2 {
+                    x: pose.x + c * x - s * y,
+                    y: pose.y + s * x + c * y,
+                    theta: rt_core::odometry::wrap_angle(pose.theta + theta),
+                })
+            }
+            _ => None,
+        }
+    }
+
+    fn stop_base(&mut self, now: u64) {
+        self.seq += 1;
+        let cmd = BaseCommand {
+            header: Header::new(self.sender(), self.seq, now),
+            kind: base_cmd::STOP,
+            ..BaseCommand::default()
+        };
+        let _ = services::publish(&self.base_cmd, cmd);
+    }
+
+    fn follow(&mut self, now: u64) {
+        let Some(mut job) = self.job.take() else {
+            return;
+        };
+        let sender = self.sender();
+        job.drive.renew(now, sender, &mut self.seq, &self.base_cmd);
+        let ended = match operative_report(&self.base_report, sender, job.drive.op_id) {
+            Some(op) => Some((op.outcome, op.detail)),
+            None if !self.base_present(now) => Some((outcome::ABORTED, detail::PEER_MISSING)),
+            None if now > job.req.deadline_ns.saturating_add(REPORT_GRACE_NS) => {
+                self.stop_base(now);
+                Some((outcome::TIMEOUT, detail::DEADLINE))
+            }
+            None => None,
+        };
+        match ended {
+            Some((o, why)) => {
+                let r = self.report(&job, now, o, why);
+                self.server.report(now, r);
+            }
+            None => self.job = Some(job),
+        }
+    }
+}
+
+/// The outcome and detail of a failed placement.
+pub fn placement_failure(e: &PlacementError) -> (u32, u32) {
+    match e {
+        PlacementError::NonFinite => (outcome::REJECTED, detail::NOT_FINITE),
+        PlacementError::OutsideHeightRange { .. } => (outcome::UNREACHABLE, detail::HEIGHT),
+        PlacementError::NoFreePlacement { .. } => (outcome::OBSTACLE, detail::NO_FREE_PLACEMENT),
+        PlacementError::NoMargin => (outcome::UNREACHABLE, detail::OUT_OF_REACH),
+    }
+}

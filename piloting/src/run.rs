@@ -1,0 +1,143 @@
+//! The `piloting` process: PLMRA (`base`), PLARA (`arm`) or both agents in one process
+//! (`both`, each on its own thread with its own iceoryx2 node and ports), stepping every
+//! [`STEP`] until Ctrl-C or SIGTERM; on the way out each agent ends its running request and
+//! stops what it moves.
+
+use crate::plara::Plara;
+use crate::plmra::Plmra;
+use clap::{Parser, ValueEnum};
+use rt_core::config::KnowledgeBase;
+use std::ffi::OsString;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// Period of the agents' steps: they decide, the operative loops run the motion.
+pub const STEP: Duration = Duration::from_millis(10);
+
+/// Which agents the process runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Role {
+    /// PLMRA, the piloting of the mobile base.
+    Base,
+    /// PLARA, the piloting of the manipulator.
+    Arm,
+    /// Both agents, one thread each.
+    Both,
+}
+
+/// `piloting base|arm|both [--config FILE] [--robot ID]`.
+#[derive(Parser, Debug)]
+#[command(
+    name = "piloting",
+    about = "PLMRA and PLARA, the piloting layers of RobuTER/ULM"
+)]
+pub struct Cli {
+    /// Which agents to run.
+    #[arg(value_enum)]
+    pub role: Role,
+    /// Knowledge-base file (TOML); the embedded RobuTER/ULM one when absent.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Robot id (part of every service name), overriding the knowledge base.
+    #[arg(long, value_name = "ID")]
+    pub robot: Option<String>,
+}
+
+/// Runs one agent until `stop`, stepping every [`STEP`] at absolute times.
+fn run_agent<A>(
+    name: &str,
+    open: impl FnOnce(&iceoryx2::node::Node<rt_core::services::Ipc>) -> anyhow::Result<A>,
+    mut step: impl FnMut(&mut A),
+    shutdown: impl FnOnce(&mut A),
+    stop: &AtomicBool,
+) -> anyhow::Result<()> {
+    let node = rt_core::services::node(&format!("{name}-{}", std::process::id()))?;
+    let mut agent = open(&node)?;
+    tracing::info!("{name} running");
+    let mut next = Instant::now();
+    while !stop.load(Ordering::Acquire) {
+        step(&mut agent);
+        next += STEP;
+        let now = Instant::now();
+        if next > now {
+            std::thread::sleep(next - now);
+        } else {
+            next = now;
+        }
+    }
+    shutdown(&mut agent);
+    Ok(())
+}
+
+/// Entry of the process (and of `robot piloting ...`).
+pub fn main_with_args(args: Vec<OsString>) -> anyhow::Result<()> {
+    let cli = Cli::parse_from(args);
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .try_init();
+    rt_core::services::quiet_iceoryx2();
+    let mut kb = KnowledgeBase::load_or_embedded(cli.config.as_deref())?;
+    if let Some(r) = cli.robot {
+        kb.robot_id = r;
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = Arc::clone(&stop);
+    ctrlc::set_handler(move || flag.store(true, Ordering::Release))
+        .map_err(|e| anyhow::anyhow!("cannot install the Ctrl-C / SIGTERM handler: {e}"))?;
+    println!(
+        "piloting {:?} for robot `{}` ({})",
+        cli.role,
+        kb.robot_id,
+        kb.source.display()
+    );
+    let base = {
+        let (kb, stop) = (kb.clone(), Arc::clone(&stop));
+        move || {
+            run_agent(
+                "plmra",
+                |n| Plmra::open(n, &kb),
+                Plmra::step,
+                Plmra::shutdown,
+                &stop,
+            )
+        }
+    };
+    let arm = {
+        let (kb, stop) = (kb.clone(), Arc::clone(&stop));
+        move || {
+            run_agent(
+                "plara",
+                |n| Plara::open(n, &kb),
+                Plara::step,
+                Plara::shutdown,
+                &stop,
+            )
+        }
+    };
+    let result = match cli.role {
+        Role::Base => base(),
+        Role::Arm => arm(),
+        Role::Both => {
+            let b = std::thread::Builder::new()
+                .name("plmra".into())
+                .spawn(base)?;
+            let a = arm();
+            // One agent failing to start stops the other.
+            if a.is_err() {
+                stop.store(true, Ordering::Release);
+            }
+            let b = b
+                .join()
+                .map_err(|_| anyhow::anyhow!("the PLMRA thread panicked"))?;
+            a.and(b)
+        }
+    };
+    println!("piloting stopped");
+    result
+}
