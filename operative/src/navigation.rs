@@ -320,7 +320,7 @@ fn filled<T: Clone>(value: T, n: usize) -> Box<[T]> {
 }
 
 /// Distance from the outline rectangle of `geometry` (in R_B) to the point (x, y); 0 inside.
-fn outline_distance(geometry: &BaseGeometry, x: f64, y: f64) -> f64 {
+pub fn outline_distance(geometry: &BaseGeometry, x: f64, y: f64) -> f64 {
     let dx = (-geometry.outline_rear - x)
         .max(x - geometry.outline_front)
         .max(0.0);

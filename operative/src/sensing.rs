@@ -32,7 +32,7 @@ pub const LASER_STALE_PERIODS: f64 = 3.0;
 pub const DIRECTION_COS: f64 = 0.5;
 
 /// A sonar range within this distance of the belt's maximum reads as "no echo" (m).
-const NO_ECHO_MARGIN: f64 = 1e-3;
+pub const NO_ECHO_MARGIN: f64 = 1e-3;
 
 /// The sonar belt as it arrives from CAN, block by block.
 #[derive(Debug, Clone)]

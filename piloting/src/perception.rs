@@ -17,8 +17,8 @@
 //!   [`HIT`], a crossing beam subtracts [`MISS`], within ±[`COUNT_MAX`]. One reading
 //!   decides an unknown cell; a settled cell needs several contrary readings to change.
 
-use operative::navigation::ObstacleSet;
-use operative::sensing::{LaserMemory, sonar_points};
+use operative::navigation::{ObstacleSet, outline_distance};
+use operative::sensing::{LaserMemory, NO_ECHO_MARGIN, sonar_points};
 use rt_core::config::{BaseGeometry, KnowledgeBase, LaserConfig, SonarConfig};
 use rt_core::frames::{LaserScan, SONAR_COUNT, SonarRing};
 use rt_core::odometry::Pose2;
@@ -85,15 +85,6 @@ fn cell_index(v: f64) -> i64 {
 /// Centre coordinate (m) of cell index `i`.
 fn cell_centre(i: i64) -> f64 {
     (i as f64 + 0.5) * OCCUPANCY_CELL
-}
-
-/// Distance from the outline rectangle of `geometry` (in R_B) to the point (x, y); 0 inside.
-fn outline_distance(geometry: &BaseGeometry, x: f64, y: f64) -> f64 {
-    let dx = (-geometry.outline_rear - x)
-        .max(x - geometry.outline_front)
-        .max(0.0);
-    let dy = (y.abs() - geometry.outline_half_width).max(0.0);
-    dx.hypot(dy)
 }
 
 /// Step, t per cell and t of the first boundary of one axis of a ray (Amanatides-Woo).
@@ -345,7 +336,7 @@ impl OccupancyGrid {
         for (s, &r) in cfg.sensors.iter().zip(ranges) {
             let r = f64::from(r);
             // The echo rule of `sonar_points`: no echo at the belt's maximum.
-            if !r.is_finite() || r >= cfg.range_max - 1e-3 {
+            if !r.is_finite() || r >= cfg.range_max - NO_ECHO_MARGIN {
                 continue;
             }
             let free = r.max(cfg.range_min) - SONAR_FREE_MARGIN;

@@ -318,6 +318,7 @@ pub fn replay_controller(
     let mut next = 0;
     let mut given = replay.target.is_none();
     let mut seq = 0;
+    let mut next_renew_ns = 0;
     let mut t = 0u64;
     while t <= end_ns {
         // Feed what the layer would have received by its step at t (see the module docs).
@@ -333,8 +334,13 @@ pub fn replay_controller(
             }
         }
         next = cut;
-        if !given && t >= replay.target_at_ns {
+        // The target is given at target_at_ns and renewed every RENEW_NS (its lease), as
+        // the lockstep harness that recorded the trace did; a renewal changes nothing else.
+        let leased = matches!(replay.target, Some(Target::Base(_) | Target::Arm(_)));
+        let renew = given && leased && t >= next_renew_ns;
+        if (!given && t >= replay.target_at_ns) || renew {
             given = true;
+            next_renew_ns = t + crate::lockstep::RENEW_NS;
             seq += 1;
             let header = Header::new(agent::HARNESS, seq, CLOCK_ORIGIN_NS + t);
             layer.command(header, replay.target, replay.request_id);

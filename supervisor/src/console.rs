@@ -190,15 +190,19 @@ impl Console {
         services::publish(&self.arm_cmd, cmd).context("publishing an arm command")
     }
 
-    /// Waits until OLMRA (`base`) or OLARA publishes state, or the timeout passes.
+    /// Waits until OLMRA (`base`) or OLARA publishes a state that shows it ready (20
+    /// cycles run, no card silent), or the timeout passes.
     pub fn wait_for_state(&mut self, base: bool, timeout: Duration) -> Result<()> {
         let start = Instant::now();
         loop {
             self.poll();
+            // Ready to move: running for a few cycles, every card heard (a target sent
+            // before is refused, and a refused request id stays refused).
+            let ready = |seq: u64, flags: u32| seq >= 20 && flags & status::CARD_SILENT == 0;
             let seen = if base {
-                self.last_base.is_some()
+                self.last_base.is_some_and(|s| ready(s.header.seq, s.flags))
             } else {
-                self.last_arm.is_some()
+                self.last_arm.is_some_and(|s| ready(s.header.seq, s.flags))
             };
             if seen {
                 return Ok(());

@@ -167,8 +167,12 @@ fn arm_reaches_joint_target_within_limits_in_every_published_state() {
     let state_sub = services::subscriber::<ArmStateTopic>(&n, &robot).unwrap();
     let truth_sub = services::subscriber::<PlantTruthTopic>(&n, &robot).unwrap();
     let cmd_pub = services::publisher::<ArmCommandTopic>(&n, &robot).unwrap();
-    wait_for::<ArmStateTopic>(&state_sub, Duration::from_secs(20), |_| true)
-        .expect("OLARA publishes");
+    // Ready to move: running for a while with both cards heard (a target sent earlier is
+    // refused, CardNotReady, and a refused request id stays refused).
+    wait_for::<ArmStateTopic>(&state_sub, Duration::from_secs(20), |s| {
+        s.header.seq >= 20 && s.flags & status::CARD_SILENT == 0
+    })
+    .expect("OLARA publishes");
 
     let q_target = [50.0f64, 60.0, 120.0, -30.0, 30.0, -80.0].map(f64::to_radians);
     let request_id = 77;
@@ -185,12 +189,14 @@ fn arm_reaches_joint_target_within_limits_in_every_published_state() {
     let mut prev: Option<ArmState> = None;
     let mut frames = 0;
     let mut reached = None;
+    let mut renewals = 0;
     while start.elapsed() < Duration::from_secs(60) && reached.is_none() {
         // Renew the target's lease (300 ms) as a live requester does.
         if sent.elapsed() > Duration::from_millis(50) {
+            renewals += 1;
             let mut c = cmd;
             c.header.stamp_ns = now_ns();
-            c.header.seq += 1;
+            c.header.seq = renewals;
             services::publish(&cmd_pub, c).unwrap();
             sent = Instant::now();
         }
@@ -234,7 +240,7 @@ fn arm_reaches_joint_target_within_limits_in_every_published_state() {
         }
         std::thread::sleep(Duration::from_millis(1));
     }
-    let s = reached.expect("arm target reached within 60 s");
+    let s = reached.unwrap_or_else(|| panic!("arm target reached within 60 s: {prev:?}"));
     assert!(frames > 100);
     for (k, (q, t)) in s.q.iter().zip(&q_target).enumerate() {
         let e = (q - t).abs().to_degrees();
