@@ -190,6 +190,7 @@ fn arm_reaches_joint_target_within_limits_in_every_published_state() {
     let mut frames = 0;
     let mut reached = None;
     let mut renewals = 0;
+    let mut holds = 0;
     while start.elapsed() < Duration::from_secs(60) && reached.is_none() {
         // Renew the target's lease (300 ms) as a live requester does.
         if sent.elapsed() > Duration::from_millis(50) {
@@ -218,10 +219,22 @@ fn arm_reaches_joint_target_within_limits_in_every_published_state() {
                     s.qd_cmd[k]
                 );
             }
+            // The profile's acceleration limit holds between consecutive frames of the
+            // motion. A safety hold (a card late by 3 periods when the host stalls, a
+            // lost lease) stops the setpoint at once by design, and the motion is then
+            // planned anew from the measured joints: those steps are not profile steps.
+            let hold = status::CARD_SILENT | status::CARD_FAULT | status::LEASE_EXPIRED;
+            if let Some(p) = prev
+                && (s.flags | p.flags) & hold != 0
+            {
+                holds += 1;
+            }
             if let Some(p) = prev
                 && s.header.seq == p.header.seq + 1
                 && s.request_id == request_id
                 && p.request_id == request_id
+                && (s.flags | p.flags) & hold == 0
+                && p.flags & status::TARGET_REACHED == 0
             {
                 for k in 0..6 {
                     let acc = (s.qd_cmd[k] - p.qd_cmd[k]) / period;
@@ -242,6 +255,7 @@ fn arm_reaches_joint_target_within_limits_in_every_published_state() {
     }
     let s = reached.unwrap_or_else(|| panic!("arm target reached within 60 s: {prev:?}"));
     assert!(frames > 100);
+    eprintln!("{frames} frames, {holds} of them in a safety hold");
     for (k, (q, t)) in s.q.iter().zip(&q_target).enumerate() {
         let e = (q - t).abs().to_degrees();
         assert!(e < 0.2, "joint {} off by {e}°", k + 1);
