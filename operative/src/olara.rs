@@ -261,6 +261,9 @@ impl Olara {
     /// Ends the running request with its report: the measured joints and their largest
     /// distance from the target.
     fn finish(&mut self, now_ns: u64, outcome: u32, why: u32) {
+        if !self.requests.is_active() {
+            return; // every direct-mode command passes here: nothing to end
+        }
         let t = self.movement.target();
         let error = (0..ARM_JOINTS)
             .map(|k| (self.q_meas[k] - t[k]).abs())
@@ -304,7 +307,7 @@ impl Olara {
             self.supervisor.reject(r);
             if cmd.kind == arm_cmd::TARGET {
                 self.requests
-                    .rejected(now_ns, &cmd.header, cmd.request_id, cmd.kind, r);
+                    .rejected(&cmd.header, cmd.request_id, cmd.kind, r);
             }
             return;
         }
@@ -402,12 +405,7 @@ impl Olara {
             self.movement.hold();
             self.stop_now = true;
         }
-        if let Some(why) = self.requests.expired(now_ns) {
-            let outcome = if why == detail::DEADLINE {
-                outcome::TIMEOUT
-            } else {
-                outcome::ABORTED
-            };
+        if let Some((outcome, why)) = self.requests.expired(now_ns) {
             self.finish(now_ns, outcome, why);
             self.supervisor.force_stop();
             self.movement.hold();

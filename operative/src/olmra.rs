@@ -234,8 +234,8 @@ impl Olmra {
         if self.supervisor.tick(now_ns) {
             self.stop_now = true;
         }
-        if let Some(why) = self.requests.expired(now_ns) {
-            self.end_target(now_ns, why);
+        if let Some((outcome, why)) = self.requests.expired(now_ns) {
+            self.end_target(now_ns, outcome, why);
         }
         let hold = !cards_ok && self.supervisor.mode() == mode::TARGET;
         if hold && !self.card_hold {
@@ -324,14 +324,9 @@ impl Olmra {
         !self.card.silent(now_ns) && !self.card.fault()
     }
 
-    /// Ends the running target: lease expired (ABORTED) or deadline passed (TIMEOUT), or
-    /// blocked for good (OBSTACLE); the base stops at once.
-    fn end_target(&mut self, now_ns: u64, why: u32) {
-        let outcome = match why {
-            detail::DEADLINE => outcome::TIMEOUT,
-            detail::BLOCKED => outcome::OBSTACLE,
-            _ => outcome::ABORTED,
-        };
+    /// Ends the running target (lease expired, deadline passed, blocked for good) with
+    /// `outcome` and `why`; the base stops at once.
+    fn end_target(&mut self, now_ns: u64, outcome: u32, why: u32) {
         self.finish(now_ns, outcome, why);
         self.supervisor.force_stop();
         self.lease_expired = why == detail::LEASE_EXPIRED;
@@ -341,11 +336,14 @@ impl Olmra {
     /// Ends the running request with its report: the odometry pose and its distance
     /// from the target.
     fn finish(&mut self, now_ns: u64, outcome: u32, why: u32) {
+        self.blocked_since_ns = None;
+        if !self.requests.is_active() {
+            return; // every direct-mode command passes here: nothing to end
+        }
         let p = self.odometry.pose();
         let error = (p.x - self.target.x).hypot(p.y - self.target.y);
         let result = [p.x, p.y, p.theta, 0.0, 0.0, 0.0];
         self.requests.end(now_ns, outcome, why, result, error);
-        self.blocked_since_ns = None;
     }
 
     /// The layer's check of a command's fields, then the supervisor's gate.
@@ -371,7 +369,7 @@ impl Olmra {
         {
             if cmd.kind == base_cmd::TARGET {
                 self.requests
-                    .rejected(now_ns, &cmd.header, cmd.request_id, cmd.kind, r);
+                    .rejected(&cmd.header, cmd.request_id, cmd.kind, r);
             }
             return;
         }
@@ -495,7 +493,7 @@ impl Olmra {
                         self.blocked = true;
                         let since = *self.blocked_since_ns.get_or_insert(now_ns);
                         if now_ns.saturating_sub(since) as f64 * 1e-9 > BLOCKED_GIVE_UP {
-                            self.end_target(now_ns, detail::BLOCKED);
+                            self.end_target(now_ns, outcome::OBSTACLE, detail::BLOCKED);
                             (0.0, 0.0)
                         } else {
                             (nav.v, nav.omega)

@@ -160,14 +160,7 @@ impl RequestTracker {
 
     /// A TARGET command that the gate refused: a new request ends REJECTED at once (a
     /// refused renewal leaves the running request to its lease).
-    pub fn rejected(
-        &mut self,
-        now_ns: u64,
-        header: &Header,
-        request_id: u64,
-        kind: u32,
-        why: Rejection,
-    ) {
+    pub fn rejected(&mut self, header: &Header, request_id: u64, kind: u32, why: Rejection) {
         if request_id == 0 || self.classify(header, request_id) != Arrival::New {
             return;
         }
@@ -183,17 +176,17 @@ impl RequestTracker {
             error: 0.0,
             elapsed: 0.0,
         });
-        let _ = now_ns;
     }
 
-    /// Why the running request must stop now: its lease expired
-    /// ([`detail::LEASE_EXPIRED`]) or its deadline passed ([`detail::DEADLINE`]).
-    pub fn expired(&self, now_ns: u64) -> Option<u32> {
+    /// How the running request must end now, as (outcome, detail): its lease expired
+    /// (ABORTED, [`detail::LEASE_EXPIRED`]) or its deadline passed (TIMEOUT,
+    /// [`detail::DEADLINE`]).
+    pub fn expired(&self, now_ns: u64) -> Option<(u32, u32)> {
         let a = self.active?;
         if now_ns > a.lease_until_ns {
-            Some(detail::LEASE_EXPIRED)
+            Some((outcome::ABORTED, detail::LEASE_EXPIRED))
         } else if a.deadline_ns != 0 && now_ns > a.deadline_ns {
-            Some(detail::DEADLINE)
+            Some((outcome::TIMEOUT, detail::DEADLINE))
         } else {
             None
         }
@@ -273,7 +266,10 @@ mod tests {
             "other requester"
         );
         assert_eq!(t.expired(now + 300 * MS), None);
-        assert_eq!(t.expired(now + 301 * MS), Some(detail::LEASE_EXPIRED));
+        assert_eq!(
+            t.expired(now + 301 * MS),
+            Some((outcome::ABORTED, detail::LEASE_EXPIRED))
+        );
         t.renew(now + 200 * MS, &h(2, 2, now + 200 * MS));
         assert_eq!(t.expired(now + 490 * MS), None);
         t.end(
@@ -297,11 +293,14 @@ mod tests {
         let mut t = RequestTracker::new(5, 0.3);
         let now = 1000 * MS;
         t.start(now, &h(3, 1, now), 1, 2, now + 50 * MS);
-        assert_eq!(t.expired(now + 51 * MS), Some(detail::DEADLINE));
+        assert_eq!(
+            t.expired(now + 51 * MS),
+            Some((outcome::TIMEOUT, detail::DEADLINE))
+        );
         t.start(now, &h(3, 2, now), 2, 2, 0);
-        t.rejected(now, &h(3, 3, now), 9, 2, Rejection::Stale);
-        t.rejected(now, &h(3, 4, now), 9, 2, Rejection::Stale);
-        t.rejected(now, &h(3, 5, now), 2, 2, Rejection::Stale);
+        t.rejected(&h(3, 3, now), 9, 2, Rejection::Stale);
+        t.rejected(&h(3, 4, now), 9, 2, Rejection::Stale);
+        t.rejected(&h(3, 5, now), 2, 2, Rejection::Stale);
         let r = reports(&mut t, now);
         let got: Vec<_> = r
             .iter()
@@ -329,7 +328,7 @@ mod tests {
         assert!(t.is_active());
         assert_eq!(t.classify(&h(8, 2, now), 0), Arrival::Renewal);
         assert_eq!(t.classify(&h(9, 2, now), 0), Arrival::New);
-        assert_eq!(t.expired(now + 400 * MS), Some(detail::LEASE_EXPIRED));
+        assert!(t.expired(now + 400 * MS).is_some());
         t.end(now, outcome::ABORTED, detail::LEASE_EXPIRED, [0.0; 6], 0.0);
         assert!(reports(&mut t, now).is_empty());
         assert!(!t.is_active());

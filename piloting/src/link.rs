@@ -10,15 +10,13 @@
 
 use iceoryx2::node::Node;
 use rt_core::frames::{
-    AgentStatus, ArmCommand, BaseCommand, Header, Report, Request, detail, frame_ref, mode,
-    outcome, request,
+    AgentStatus, ArmCommand, BaseCommand, Header, Report, Request, TARGET_RENEW_NS, detail,
+    frame_ref, mode, outcome, request,
 };
 use rt_core::services::{self, Ipc, Pub, ServiceError, Sub, Topic};
 
 /// A request stamped longer ago than this at receipt is stale (ns).
 pub const REQUEST_MAX_AGE_NS: u64 = 1_000_000_000;
-/// A leased operative target is renewed this often (the lease is 300 ms) (ns).
-pub const RENEW_PERIOD_NS: u64 = 50_000_000;
 /// Agents publish their status this often (ns).
 pub const STATUS_PERIOD_NS: u64 = 200_000_000;
 /// A peer whose newest frame is older than this is missing (ns).
@@ -271,13 +269,7 @@ impl Client {
 
     /// The report for request `id` from `requester`, if it arrived (others are dropped).
     pub fn report_for(&mut self, requester: u32, id: u64) -> Option<Report> {
-        let mut found = None;
-        while let Ok(Some(s)) = self.reports.receive() {
-            let r = *s.payload();
-            if r.request_id == id && r.requester == requester {
-                found = Some(r);
-            }
-        }
+        let found = report_from(&self.reports, requester, id);
         if found.is_some() && self.pending.is_some_and(|(p, _)| p.id == id) {
             self.pending = None;
         }
@@ -310,7 +302,7 @@ impl TargetCommand for ArmCommand {
     }
 }
 
-/// A TARGET given to an operative layer, renewed every [`RENEW_PERIOD_NS`] (its lease)
+/// A TARGET given to an operative layer, renewed every [`TARGET_RENEW_NS`] (its lease)
 /// until its report arrives. Dropping it stops the renewals: the layer then stops by
 /// itself within the lease.
 #[derive(Debug, Clone, Copy)]
@@ -332,11 +324,11 @@ impl<C: TargetCommand> LeasedTarget<C> {
         }
     }
 
-    /// Sends it when due (first call, then every [`RENEW_PERIOD_NS`]).
+    /// Sends it when due (first call, then every [`TARGET_RENEW_NS`]).
     pub fn renew(&mut self, now_ns: u64, sender: u32, seq: &mut u64, publisher: &Pub<C>) {
         if self
             .last_sent_ns
-            .is_some_and(|t| now_ns.saturating_sub(t) < RENEW_PERIOD_NS)
+            .is_some_and(|t| now_ns.saturating_sub(t) < TARGET_RENEW_NS)
         {
             return;
         }
@@ -348,12 +340,13 @@ impl<C: TargetCommand> LeasedTarget<C> {
     }
 }
 
-/// The report of an operative layer for `op_id`, if it arrived (others are dropped).
-pub fn operative_report(reports: &Sub<Report>, sender: u32, op_id: u64) -> Option<Report> {
+/// Takes every report waiting on `reports` and returns the one that ends request `id` of
+/// `requester`, if it arrived (reports for other requests are dropped).
+pub fn report_from(reports: &Sub<Report>, requester: u32, id: u64) -> Option<Report> {
     let mut found = None;
     while let Ok(Some(s)) = reports.receive() {
         let r = *s.payload();
-        if r.request_id == op_id && r.requester == sender {
+        if r.request_id == id && r.requester == requester {
             found = Some(r);
         }
     }

@@ -23,7 +23,7 @@
 
 use crate::link::{
     Client, IdSource, LeasedTarget, PEER_TIMEOUT_NS, REPORT_GRACE_NS, Server, check_request,
-    operative_report, report_for,
+    report_for, report_from,
 };
 use iceoryx2::node::Node;
 use nalgebra::{Matrix4, Vector3, Vector4};
@@ -34,7 +34,7 @@ use rt_core::frames::{
     frame_ref, gripper, outcome, request, request_option,
 };
 use rt_core::kinematics::ik::IkError;
-use rt_core::kinematics::{Ulm, base_transform, manipulator_transform, position, rigid_inverse};
+use rt_core::kinematics::{Ulm, frame_in_absolute, manipulator_transform, position, rigid_inverse};
 use rt_core::odometry::Pose2;
 use rt_core::services::{
     self, ArmCommandTopic, ArmReportTopic, ArmStateTopic, BaseStateTopic, Ipc, PlaraReportTopic,
@@ -96,8 +96,9 @@ enum Goal {
 struct Job {
     req: Request,
     accepted_ns: u64,
-    /// ᴬT_B at acceptance, to express the result in the request's frame.
-    frame_at_accept: Matrix4<f64>,
+    /// ᴬT_F of the request's frame F at the base pose of acceptance (its targets and its
+    /// result are in F).
+    to_absolute: Matrix4<f64>,
     goal: Goal,
     phase: Phase,
     base_moved: bool,
@@ -259,15 +260,7 @@ impl Plara {
         };
         let error = (o_a - goal_a).norm();
         // Back into the request's frame, at the base pose of acceptance.
-        let mut to_frame = rigid_inverse(&job.frame_at_accept);
-        if job.req.frame == frame_ref::MANIPULATOR {
-            to_frame =
-                rigid_inverse(&rt_core::kinematics::mount_transform(&self.kb.arm)) * to_frame;
-        }
-        if job.req.frame == frame_ref::ABSOLUTE {
-            to_frame = Matrix4::identity();
-        }
-        let o = (to_frame * Vector4::new(o_a.x, o_a.y, o_a.z, 1.0)).xyz();
+        let o = (rigid_inverse(&job.to_absolute) * Vector4::new(o_a.x, o_a.y, o_a.z, 1.0)).xyz();
         ([o.x, o.y, o.z, 0.0, 0.0, 0.0], error)
     }
 
@@ -306,8 +299,9 @@ impl Plara {
         if !self.arm_present(now) {
             return self.refuse(now, &req, outcome::REJECTED, detail::PEER_MISSING);
         }
-        let frame_at_accept = base_transform(&self.kb.base, self.base_pose());
-        let goal = match self.goal(&req, &frame_at_accept) {
+        let to_absolute =
+            frame_in_absolute(&self.kb.base, &self.kb.arm, req.frame, self.base_pose());
+        let goal = match self.goal(&req, &to_absolute) {
             Ok(g) => g,
             Err(why) => return self.refuse(now, &req, outcome::REJECTED, why),
         };
@@ -318,7 +312,7 @@ impl Plara {
         let mut job = Job {
             req,
             accepted_ns: now,
-            frame_at_accept,
+            to_absolute,
             goal,
             phase: Phase::Gripper {
                 want: gripper::UNKNOWN,
@@ -346,12 +340,7 @@ impl Plara {
     }
 
     /// The request's goal, Cartesian ones in R_A; a detail code when it is malformed.
-    fn goal(&self, req: &Request, a_t_b: &Matrix4<f64>) -> Result<Goal, u32> {
-        let to_a = match req.frame {
-            frame_ref::BASE => *a_t_b,
-            frame_ref::MANIPULATOR => a_t_b * rt_core::kinematics::mount_transform(&self.kb.arm),
-            _ => Matrix4::identity(),
-        };
+    fn goal(&self, req: &Request, to_a: &Matrix4<f64>) -> Result<Goal, u32> {
         Ok(match req.kind {
             request::MOVE_GRIPPER_POINT => {
                 let p = Vector4::new(req.target[0], req.target[1], req.target[2], 1.0);
@@ -499,7 +488,7 @@ impl Plara {
             } => {
                 if settle_since.is_none() {
                     target.renew(now, sender, &mut self.seq, &self.arm_cmd);
-                    match operative_report(&self.arm_report, sender, target.op_id) {
+                    match report_from(&self.arm_report, sender, target.op_id) {
                         Some(op) if op.outcome == outcome::DONE => *settle_since = Some(now),
                         Some(op) => return self.end(now, &job, op.outcome, op.detail),
                         None if overdue => {

@@ -18,8 +18,8 @@
 //! OLMRA stops within its lease.
 
 use crate::link::{
-    IdSource, LeasedTarget, PEER_TIMEOUT_NS, REPORT_GRACE_NS, Server, check_request,
-    operative_report, report_for,
+    IdSource, LeasedTarget, PEER_TIMEOUT_NS, REPORT_GRACE_NS, Server, check_request, report_for,
+    report_from,
 };
 use crate::perception::Perception;
 use crate::placement::{
@@ -33,7 +33,7 @@ use rt_core::frames::{
     ARM_JOINTS, ArmState, BaseCommand, BaseState, Header, LaserScan, Report, Request, SonarRing,
     base_cmd, detail, frame_ref, outcome, request,
 };
-use rt_core::kinematics::{Ulm, base_transform, mount_transform, rigid_inverse};
+use rt_core::kinematics::{Ulm, base_transform, frame_in_absolute, rigid_inverse};
 use rt_core::odometry::Pose2;
 use rt_core::services::{
     self, ArmStateTopic, BaseCommandTopic, BaseReportTopic, BaseStateTopic, Ipc, LaserTopic,
@@ -117,11 +117,8 @@ impl Plmra {
     /// `BASE`, ᴹT_B = (ᴮT_M)⁻¹ for `MANIPULATOR` (eq. 10).
     pub fn base_frame_in(&self, frame: u32) -> Option<Matrix4<f64>> {
         let pose = self.pose()?;
-        Some(match frame {
-            frame_ref::ABSOLUTE => base_transform(&self.kb.base, pose),
-            frame_ref::BASE => Matrix4::identity(),
-            _ => rigid_inverse(&mount_transform(&self.kb.arm)),
-        })
+        let a_t_f = frame_in_absolute(&self.kb.base, &self.kb.arm, frame, pose);
+        Some(rigid_inverse(&a_t_f) * base_transform(&self.kb.base, pose))
     }
 
     /// The sensor processing (obstacle points, occupancy grid).
@@ -170,15 +167,28 @@ impl Plmra {
     }
 
     fn report(&self, job: &Job, now: u64, outcome: u32, why: u32) -> Report {
+        self.pose_report(&job.req, job.accepted_ns, job.goal, now, outcome, why)
+    }
+
+    /// The report of `req`: the base pose now and its distance from `goal`.
+    fn pose_report(
+        &self,
+        req: &Request,
+        accepted_ns: u64,
+        goal: Pose2,
+        now: u64,
+        outcome: u32,
+        why: u32,
+    ) -> Report {
         let (result, error) = match self.pose() {
             Some(p) => (
                 [p.x, p.y, p.theta, 0.0, 0.0, 0.0],
-                (p.x - job.goal.x).hypot(p.y - job.goal.y),
+                (p.x - goal.x).hypot(p.y - goal.y),
             ),
             None => ([0.0; 6], f64::NAN),
         };
-        let elapsed = now.saturating_sub(job.accepted_ns) as f64 * 1e-9;
-        report_for(&job.req, outcome, why, result, error, elapsed)
+        let elapsed = now.saturating_sub(accepted_ns) as f64 * 1e-9;
+        report_for(req, outcome, why, result, error, elapsed)
     }
 
     fn refuse(&mut self, now: u64, req: &Request, outcome: u32, why: u32) {
@@ -230,13 +240,8 @@ impl Plmra {
                 let p = self.absolute_point(&req, pose);
                 let here = point_in_manipulator_frame(&self.kb, pose, &p);
                 if reachable_with_margin(&self.ulm, &here, self.params.margin) {
-                    let job = Job {
-                        req,
-                        accepted_ns: now,
-                        drive: LeasedTarget::new(BaseCommand::default(), 0),
-                        goal: pose,
-                    };
-                    let r = self.report(&job, now, outcome::DONE, detail::NONE);
+                    // Already placed: DONE without motion.
+                    let r = self.pose_report(&req, now, pose, now, outcome::DONE, detail::NONE);
                     return self.server.report(now, r);
                 }
                 let grid = self.perception.grid();
@@ -288,12 +293,7 @@ impl Plmra {
     /// The request's point in R_A (BASE and MANIPULATOR frames: at the current pose).
     fn absolute_point(&self, req: &Request, pose: Pose2) -> Vector3<f64> {
         let p = Vector4::new(req.target[0], req.target[1], req.target[2], 1.0);
-        let t = base_transform(&self.kb.base, pose);
-        match req.frame {
-            frame_ref::BASE => (t * p).xyz(),
-            frame_ref::MANIPULATOR => (t * mount_transform(&self.kb.arm) * p).xyz(),
-            _ => p.xyz(),
-        }
+        (frame_in_absolute(&self.kb.base, &self.kb.arm, req.frame, pose) * p).xyz()
     }
 
     /// A MOVE_BASE goal in R_A (R_B: relative to the current pose; R_M is refused).
@@ -329,7 +329,7 @@ impl Plmra {
         };
         let sender = self.sender();
         job.drive.renew(now, sender, &mut self.seq, &self.base_cmd);
-        let ended = match operative_report(&self.base_report, sender, job.drive.op_id) {
+        let ended = match report_from(&self.base_report, sender, job.drive.op_id) {
             Some(op) => Some((op.outcome, op.detail)),
             None if !self.base_present(now) => Some((outcome::ABORTED, detail::PEER_MISSING)),
             None if now > job.req.deadline_ns.saturating_add(REPORT_GRACE_NS) => {

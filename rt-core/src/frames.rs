@@ -433,6 +433,10 @@ pub struct PlantTruth {
     pub sim_time_ns: u64,
 }
 
+/// A requester renews its running TARGET this often (ns): six renewals per 300 ms lease
+/// (`safety.target_lease_ms`), so a stall of the requester of up to 250 ms loses nothing.
+pub const TARGET_RENEW_NS: u64 = 50_000_000;
+
 /// Kinds of [`Request`] (paper §6.3, §6.4 and §7.2: the requests between the agents).
 pub mod request {
     /// Nothing (ignored).

@@ -83,7 +83,7 @@ pub struct Lockstep {
 }
 
 /// The harness renews a running target this often, as a live requester renews its lease.
-pub const RENEW_NS: u64 = 50_000_000;
+pub use rt_core::frames::TARGET_RENEW_NS as RENEW_NS;
 
 impl Lockstep {
     /// Plant, OLMRA (starting at the world's start pose) and OLARA, default options.

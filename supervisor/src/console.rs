@@ -6,6 +6,7 @@
 //! stop, reset and the gripper.
 
 use anyhow::{Context, Result, bail};
+use piloting::link::report_from;
 use rt_core::cycle::now_ns;
 use rt_core::frames::{
     AgentStatus, ArmCommand, ArmState, BaseCommand, BaseState, Header, PlantTruth, Report, Request,
@@ -31,12 +32,11 @@ pub enum Outcome {
     Timeout,
 }
 
-/// The console renews a running target this often (the knowledge base's
-/// `safety.target_lease_ms` is 300 ms: six renewals per lease).
-pub const RENEW_PERIOD: Duration = Duration::from_millis(50);
+/// The console renews a running target this often.
+pub const RENEW_PERIOD: Duration = Duration::from_nanos(rt_core::frames::TARGET_RENEW_NS);
 
 /// After the deadline, the console waits this long for the layer's TIMEOUT report.
-pub const REPORT_GRACE: Duration = Duration::from_secs(1);
+pub const REPORT_GRACE: Duration = Duration::from_nanos(piloting::link::REPORT_GRACE_NS);
 
 /// A piloting agent the console sends requests to.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -326,13 +326,7 @@ impl Console {
                     .with_context(|| format!("publishing a request to {name}"))?;
                 last_send = Some(Instant::now());
             }
-            let mut got = None;
-            while let Ok(Some(r)) = self.piloting(to).report.receive() {
-                if r.request_id == id && r.requester == agent::CONSOLE {
-                    got = Some(*r.payload());
-                }
-            }
-            if let Some(r) = got {
+            if let Some(r) = report_from(&self.piloting(to).report, agent::CONSOLE, id) {
                 self.poll();
                 self.last_report = Some(r);
                 return Ok(r);
@@ -375,13 +369,7 @@ impl Console {
         loop {
             self.poll();
             let st = state(self).context("no state received")?;
-            let mut ended = None;
-            while let Ok(Some(r)) = reports(self).receive() {
-                if r.request_id == request_id && r.requester == agent::CONSOLE {
-                    ended = Some(*r.payload());
-                }
-            }
-            if let Some(r) = ended {
+            if let Some(r) = report_from(reports(self), agent::CONSOLE, request_id) {
                 self.poll();
                 progress(&state(self).unwrap_or(st));
                 self.last_report = Some(r);

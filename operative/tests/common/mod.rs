@@ -217,8 +217,8 @@ impl<B: CanBus> FakeArmCards<B> {
     }
 }
 
-/// The rigs renew a running target this often (the lease is 300 ms).
-pub const RENEW_NS: u64 = 50_000_000;
+/// The rigs renew a running target as a live requester does.
+pub use rt_core::frames::TARGET_RENEW_NS as RENEW_NS;
 
 /// OLMRA with its fake card, memory io and a lockstep clock.
 pub struct BaseRig {

@@ -112,6 +112,23 @@ pub fn manipulator_transform(base: &BaseGeometry, arm: &ArmConfig, pose: Pose2) 
     base_transform(base, pose) * mount_transform(arm)
 }
 
+/// ᴬT_F: a reference frame F of a request ([`frame_ref`](crate::frames::frame_ref)) in the
+/// absolute frame, with the base at `pose`: the identity for R_A, ᴬT_B (eq. 9) for R_B,
+/// ᴬT_M (eq. 9-10) for R_M. Codes are checked on receipt; any other reads as R_A.
+pub fn frame_in_absolute(
+    base: &BaseGeometry,
+    arm: &ArmConfig,
+    frame: u32,
+    pose: Pose2,
+) -> Matrix4<f64> {
+    use crate::frames::frame_ref;
+    match frame {
+        frame_ref::BASE => base_transform(base, pose),
+        frame_ref::MANIPULATOR => manipulator_transform(base, arm, pose),
+        _ => Matrix4::identity(),
+    }
+}
+
 /// Equation (8): ᴬT_E, the end effector in the absolute frame.
 pub fn robot_dkm(
     base: &BaseGeometry,
