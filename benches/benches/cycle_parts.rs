@@ -9,11 +9,12 @@
 use benches::micro;
 use criterion::Criterion;
 use operative::movement::{JointLimits, Joints, Movement};
-use operative::navigation::{Navigator, ObstacleSet};
+use operative::navigation::Navigator;
 use rt_core::can::CanFrame;
 use rt_core::can::map::{self, ArmCard, ArmCmd, ArmStateMsg, BaseCmd, BaseEnc, Sonar};
 use rt_core::config::KnowledgeBase;
-use rt_core::odometry::{Odometry, Pose2};
+use rt_core::odometry::{Odometry, Pose2, Wheels};
+use rt_core::sensing::ObstacleSet;
 use std::hint::black_box;
 use std::time::{Duration, SystemTime};
 
@@ -151,7 +152,7 @@ fn odometry(c: &mut Criterion) {
             b.iter(|| {
                 l = l.wrapping_add(37);
                 r = r.wrapping_add(41);
-                black_box(odo.update_ticks(black_box(l), black_box(r)))
+                black_box(odo.update_ticks(black_box(Wheels { left: l, right: r })))
             })
         });
 }

@@ -10,25 +10,26 @@
 //! deployed cycle is iceoryx2's own, one small `Rc` per published sample (see [`io`]).
 //!
 //! Modules, named after the paper's threads: [`supervision`] (command gate, modes,
-//! watchdog, emergency stop, card supervision), [`sensing`] (sonar belt, laser, proximity),
-//! [`navigation`] (to a target with obstacle avoidance), [`movement`] (joint profiles),
-//! [`olmra`] and [`olara`] (the two cycles), [`io`] (commands and state), [`counters`]
-//! (shared with the status publisher), [`run`] (the process).
+//! watchdog, emergency stop, card supervision), [`navigation`] (to a target with obstacle avoidance), [`movement`] (joint profiles),
+//! [`olmra`] and [`olara`] (the two cycles), [`layer`] (what they share: the
+//! [`OperativeLayer`] trait and the one core of receive, gate, request end, publish tail
+//! and shutdown), [`io`] (commands and state), [`counters`] (shared with the status
+//! publisher), [`run`] (the process).
 #![warn(missing_docs)]
 #![deny(unsafe_op_in_unsafe_fn)]
 
 pub mod counters;
 pub mod io;
+pub mod layer;
 pub mod movement;
 pub mod navigation;
 pub mod olara;
 pub mod olmra;
-pub mod requests;
 pub mod run;
-pub mod sensing;
 pub mod supervision;
 
 pub use counters::LayerCounters;
 pub use io::{ArmIo, BaseIo, IceoryxArmIo, IceoryxBaseIo, MemoryArmIo, MemoryBaseIo};
+pub use layer::{CommandQueue, FromKnowledgeBase, LayerIo, OperativeLayer, Step};
 pub use olara::Olara;
 pub use olmra::Olmra;

@@ -9,7 +9,7 @@
 //! allocates, locks or blocks; everything is allocated in [`Olara::new`].
 //!
 //! Choices made here:
-//! - Requests (see [`crate::requests`]): a TARGET is leased and may carry a deadline; it
+//! - Requests (see [`rt_core::requests`]): a TARGET is leased and may carry a deadline; it
 //!   ends with one report on `arm/report` (DONE when reached, TIMEOUT, REJECTED, ABORTED).
 //!   The same TARGET sent again renews the lease without planning again. A lost lease
 //!   holds the arm and sets [`status::LEASE_EXPIRED`] until the next motion command.
@@ -19,44 +19,44 @@
 //!   its commands with the motors disabled, and refuses motion commands. The first
 //!   positions become the setpoint, at rest. A RESET after an emergency stop does the same
 //!   from the positions measured then (the arm may have moved while disabled).
-//! - When the profile has ended on the target and every measured joint is within 0.1° of
-//!   it, [`status::TARGET_REACHED`] is set; the mode stays TARGET, holding the target, until
+//! - When the profile has ended on the target and every measured joint is within
+//!   [`ARM_REACHED_TOLERANCE`] (0.1°) of it, [`status::TARGET_REACHED`] is set; the mode stays TARGET, holding the target, until
 //!   the next command.
 //! - While a card reports a fault or a tripped watchdog, the setpoint follows the measured
 //!   positions at rest, so that re-enabling the motors holds the arm where it stopped.
 //! - Gripper commands are motion commands (refused in ESTOP); the open or close request is
 //!   sent in every `ARM_B_CMD` until STOP, ESTOP or the opposite request.
 
-use crate::counters::{CounterValues, LayerCounters};
 use crate::io::ArmIo;
+use crate::layer::{FromKnowledgeBase, LayerCore, MAX_RX_PER_CYCLE, cards_ok};
 use crate::movement::{JointLimits, Joints, Movement, Progress};
-use crate::requests::{Arrival, RequestTracker};
-use crate::supervision::{COMMANDS_PER_CYCLE, CardMonitor, Rejection, Supervisor, all_finite};
+use crate::supervision::{COMMANDS_PER_CYCLE, CardMonitor, Rejection, all_finite};
+use crate::{IceoryxArmIo, MemoryArmIo};
 use rt_core::can::map::{self, ArmCard, ArmCmd, Message, gripper_cmd, msg};
-use rt_core::can::{CanBus, CanFrame, load::loop_divider};
+use rt_core::can::{CanBus, load::loop_divider};
 use rt_core::config::KnowledgeBase;
-use rt_core::frames::{
-    ARM_JOINTS, ArmCommand, ArmState, Header, arm_cmd, detail, gripper, mode, outcome, status,
-};
-use std::sync::Arc;
-
-/// TARGET_REACHED tolerance on every joint: 0.1° (rad).
-pub const REACHED_TOLERANCE: f64 = 0.1 * std::f64::consts::PI / 180.0;
+use rt_core::frames::{ARM_JOINTS, ArmCommand, ArmState, gripper, status};
+use rt_core::odometry::Pose2;
+use rt_core::requests::{ARM_REACHED_TOLERANCE, ArmCmdKind, Arrival, Detail, Mode, Outcome};
 
 /// Time constant of the low-pass filter on the differenced joint velocity (s).
 pub const VELOCITY_FILTER_TAU: f64 = 0.01;
 
-/// At most this many CAN frames are drained per cycle (the rest wait for the next one).
-pub const MAX_RX_PER_CYCLE: usize = 128;
+/// Where the arm is with its target (meaningful in TARGET mode).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ArmPhase {
+    /// Both cards have not reported a position yet: the setpoint is unknown, the motors
+    /// stay disabled and motion commands are refused.
+    Uninitialised,
+    /// Following the profile to the target (or holding, in another mode).
+    Moving,
+    /// Reached: every joint within [`ARM_REACHED_TOLERANCE`] at the end of the profile.
+    Reached,
+}
 
 /// The operative layer of the manipulator.
 pub struct Olara {
-    sender: u32,
-    period_ns: u64,
-    divider: u64,
-    supervisor: Supervisor,
-    requests: RequestTracker,
-    lease_expired: bool,
+    core: LayerCore,
     movement: Movement,
     limits: JointLimits,
     cards: [CardMonitor; 2],
@@ -70,19 +70,14 @@ pub struct Olara {
     wrench: [f64; 6],
     qd_ref: Joints,
     request_id: u64,
-    reached: bool,
-    initialized: bool,
+    phase: ArmPhase,
     at_limit: u8,
-    stop_now: bool,
     /// A target is paused because a card is silent or faulted: the joints hold until both
     /// cards answer again, then the profile is planned anew from where they are.
     card_hold: bool,
     /// V1..V6 of the current target (to plan it again after a hold).
     target_v: Joints,
-    cycle: u64,
     can_counter: [u8; 2],
-    values: CounterValues,
-    shared: Arc<LayerCounters>,
     state: ArmState,
 }
 
@@ -91,25 +86,19 @@ impl Olara {
     /// `arm`, safety limits); all memory it uses is allocated here.
     pub fn new(kb: &KnowledgeBase) -> Self {
         let rate_hz = kb.arm_rate_hz();
-        let period_ns = (1e9 / rate_hz).round() as u64;
-        let dt = period_ns as f64 * 1e-9;
         let divider = u64::from(
             loop_divider(&msg::ARM_A_CMD, rate_hz).max(loop_divider(&msg::ARM_B_CMD, rate_hz)),
         );
+        let core = LayerCore::new(kb, kb.agents.olara.id, rate_hz, divider);
         let limits = JointLimits::from_config(&kb.arm);
-        let card_period = divider * period_ns;
+        let card_period = core.divider() * core.period_ns();
         let mut q0 = [0.0; ARM_JOINTS];
         for (k, q) in q0.iter_mut().enumerate() {
             *q = 0.0f64.clamp(limits.q_min[k], limits.q_max[k]);
         }
         Self {
-            sender: kb.agents.olara.id,
-            period_ns,
-            divider,
-            supervisor: Supervisor::new(kb.safety.command_watchdog, kb.safety.command_max_age),
-            requests: RequestTracker::new(kb.agents.olara.id, kb.safety.target_lease),
-            lease_expired: false,
-            movement: Movement::new(limits, dt, q0),
+            movement: Movement::new(limits, core.dt(), q0),
+            core,
             limits,
             cards: [CardMonitor::new(card_period), CardMonitor::new(card_period)],
             q_meas: [0.0; ARM_JOINTS],
@@ -122,33 +111,13 @@ impl Olara {
             wrench: [0.0; 6],
             qd_ref: [0.0; ARM_JOINTS],
             request_id: 0,
-            reached: false,
-            initialized: false,
+            phase: ArmPhase::Uninitialised,
             at_limit: 0,
-            stop_now: false,
             card_hold: false,
             target_v: [0.0; ARM_JOINTS],
-            cycle: 0,
             can_counter: [0; 2],
-            values: CounterValues::default(),
-            shared: Arc::new(LayerCounters::default()),
             state: ArmState::default(),
         }
-    }
-
-    /// The counters shared with the status publisher.
-    pub fn counters(&self) -> Arc<LayerCounters> {
-        Arc::clone(&self.shared)
-    }
-
-    /// The cycle period (ns).
-    pub fn period_ns(&self) -> u64 {
-        self.period_ns
-    }
-
-    /// Send `ARM_x_CMD` every this many cycles (`can::load::loop_divider`).
-    pub fn divider(&self) -> u64 {
-        self.divider
     }
 
     /// The state published by the last step.
@@ -156,20 +125,19 @@ impl Olara {
         &self.state
     }
 
-    /// The counters as the last step left them.
-    pub fn counter_values(&self) -> CounterValues {
-        self.values
+    /// Where the arm is with its target.
+    pub fn phase(&self) -> ArmPhase {
+        self.phase
     }
 
-    /// Why the last rejected command was rejected.
-    pub fn last_rejection(&self) -> Option<Rejection> {
-        self.supervisor.last_rejection()
+    fn initialized(&self) -> bool {
+        self.phase != ArmPhase::Uninitialised
     }
 
     /// One cycle at time `now_ns` (see the module documentation for the order).
     pub fn step(&mut self, now_ns: u64, bus: &mut impl CanBus, io: &mut impl ArmIo) {
         self.receive(now_ns, bus);
-        let cards_ok = self.cards_ok(now_ns);
+        let cards_ok = cards_ok(&mut self.cards, now_ns);
         for _ in 0..COMMANDS_PER_CYCLE {
             match io.next_command() {
                 Some(cmd) => self.command(now_ns, &cmd, cards_ok),
@@ -178,12 +146,11 @@ impl Olara {
         }
         self.supervise(now_ns, cards_ok);
         self.move_joints(now_ns);
-        if self.stop_now || self.cycle.is_multiple_of(self.divider) {
-            self.send(bus, self.initialized && !self.supervisor.estop_latched());
+        if self.core.send_due() {
+            let enable = self.initialized() && !self.core.gate.estop_latched();
+            self.send(bus, enable);
         }
-        self.stop_now = false;
         self.publish(now_ns, io);
-        self.cycle += 1;
     }
 
     /// Sends the final commands with the motors disabled (end of the loop).
@@ -191,37 +158,27 @@ impl Olara {
         self.gripper_cmd = gripper_cmd::HOLD;
         self.movement.hold();
         self.send(bus, false);
-        self.shared.store(&self.values);
+        self.core.shutdown();
     }
 
     fn receive(&mut self, now_ns: u64, bus: &mut impl CanBus) {
-        for _ in 0..MAX_RX_PER_CYCLE {
-            let frame = match bus.try_recv() {
-                Ok(Some(f)) => f,
-                Ok(None) => break,
-                Err(_) => {
-                    self.values.can_errors += 1;
-                    break;
-                }
-            };
-            self.values.can_rx += 1;
-            match map::decode(&frame) {
-                Ok(Message::ArmState(s)) => self.card_state(now_ns, &s),
-                Ok(Message::EffortForce(f)) => self.wrench[..3].copy_from_slice(&f.f),
-                Ok(Message::EffortTorque(t)) => self.wrench[3..].copy_from_slice(&t.t),
-                Ok(_) => {} // Another loop's traffic on the shared bus.
-                Err(_) => self.values.can_errors += 1,
+        let mut budget = MAX_RX_PER_CYCLE;
+        while let Some((m, _stamp)) = self.core.next_message(bus, &mut budget) {
+            match m {
+                Message::ArmState(s) => self.card_state(now_ns, &s),
+                Message::EffortForce(f) => self.wrench[..3].copy_from_slice(&f.f),
+                Message::EffortTorque(t) => self.wrench[3..].copy_from_slice(&t.t),
+                _ => {} // Another loop's traffic on the shared bus.
             }
         }
     }
-
     fn card_state(&mut self, now_ns: u64, s: &map::ArmStateMsg) {
         let c = match s.card {
             ArmCard::A => 0,
             ArmCard::B => 1,
         };
         if !s.q.iter().all(|q| q.is_finite()) {
-            self.values.can_errors += 1;
+            self.core.can_error();
             return;
         }
         self.cards[c].seen(now_ns, s.fault || s.watchdog_tripped);
@@ -248,54 +205,47 @@ impl Olara {
         }
     }
 
-    fn cards_ok(&mut self, now_ns: u64) -> bool {
-        let mut ok = true;
-        for c in &mut self.cards {
-            if c.silent(now_ns) || c.fault() {
-                ok = false;
-            }
-        }
-        ok
-    }
-
     /// Ends the running request with its report: the measured joints and their largest
     /// distance from the target.
-    fn finish(&mut self, now_ns: u64, outcome: u32, why: u32) {
-        if !self.requests.is_active() {
-            return; // every direct-mode command passes here: nothing to end
-        }
-        let t = self.movement.target();
-        let error = (0..ARM_JOINTS)
-            .map(|k| (self.q_meas[k] - t[k]).abs())
-            .fold(0.0, f64::max);
-        self.requests.end(now_ns, outcome, why, self.q_meas, error);
+    fn finish(&mut self, now_ns: u64, outcome: Outcome, why: Detail) {
+        let (q, t) = (self.q_meas, *self.movement.target());
+        self.core
+            .finish(now_ns, outcome, why, || report_result(q, t));
     }
 
-    /// The layer's check of a command's fields, then the supervisor's gate.
+    /// Ends the running target for a safety rule; the arm holds at once.
+    fn end_target(&mut self, now_ns: u64, outcome: Outcome, why: Detail) {
+        let (q, t) = (self.q_meas, *self.movement.target());
+        self.core
+            .end_target(now_ns, outcome, why, || report_result(q, t));
+        self.movement.hold();
+    }
+
+    /// The layer's check of a command's fields, then the gate; a new target is planned
+    /// before it is accepted (no profile: refused).
     fn command(&mut self, now_ns: u64, cmd: &ArmCommand, cards_ok: bool) {
-        let arrival = if cmd.kind == arm_cmd::TARGET {
-            self.requests.classify(&cmd.header, cmd.request_id)
-        } else {
-            Arrival::New
-        };
+        let kind = ArmCmdKind::try_from(cmd.kind);
+        let is_target = kind == Ok(ArmCmdKind::Target);
+        let arrival = self.core.arrival(&cmd.header, is_target, cmd.request_id);
         if arrival == Arrival::Ended {
             return;
         }
         let renewal = arrival == Arrival::Renewal
-            && self.supervisor.mode() == mode::TARGET
+            && self.core.gate.mode() == Mode::Target
             && cmd.q == *self.movement.target();
-        let ready = cards_ok && self.initialized;
-        let (motion, validity) = match cmd.kind {
-            arm_cmd::NONE => return,
-            arm_cmd::VELOCITY => (true, self.check_velocity(&cmd.qd)),
-            arm_cmd::TARGET => (true, self.check_target(&cmd.q, &cmd.v_max)),
-            arm_cmd::STOP | arm_cmd::ESTOP | arm_cmd::RESET => (false, Ok(())),
-            arm_cmd::GRIPPER_OPEN | arm_cmd::GRIPPER_CLOSE => (true, Ok(())),
-            k => (false, Err(Rejection::UnknownKind(k))),
+        let ready = cards_ok && self.initialized();
+        let (motion, validity) = match kind {
+            Ok(ArmCmdKind::None) => return,
+            Ok(ArmCmdKind::Velocity) => (true, self.check_velocity(&cmd.qd)),
+            Ok(ArmCmdKind::Target) => (true, self.check_target(&cmd.q, &cmd.v_max)),
+            Ok(ArmCmdKind::Stop | ArmCmdKind::Estop | ArmCmdKind::Reset) => (false, Ok(())),
+            Ok(ArmCmdKind::GripperOpen | ArmCmdKind::GripperClose) => (true, Ok(())),
+            Err(e) => (false, Err(Rejection::UnknownKind(e.value))),
         };
-        let mut verdict =
-            validity.and_then(|()| self.supervisor.check(now_ns, &cmd.header, motion, ready));
-        if verdict.is_ok() && cmd.kind == arm_cmd::TARGET && !renewal {
+        let mut verdict = self
+            .core
+            .check(now_ns, &cmd.header, motion, ready, validity);
+        if verdict.is_ok() && is_target && !renewal {
             let v = self.target_velocities(&cmd.v_max);
             self.target_v = v;
             verdict = self
@@ -304,70 +254,68 @@ impl Olara {
                 .map_err(|_| Rejection::NoProfile);
         }
         if let Err(r) = verdict {
-            self.supervisor.reject(r);
-            if cmd.kind == arm_cmd::TARGET {
-                self.requests
-                    .rejected(&cmd.header, cmd.request_id, cmd.kind, r);
-            }
+            let target = is_target.then_some((cmd.request_id, cmd.kind));
+            self.core.refuse(&cmd.header, target, r);
             return;
         }
-        self.supervisor.accept(&cmd.header);
-        if motion {
-            self.lease_expired = false;
-        }
-        match cmd.kind {
-            arm_cmd::TARGET if arrival == Arrival::Renewal => {
+        self.core.accept(&cmd.header, motion);
+        let Ok(kind) = kind else { return };
+        match kind {
+            ArmCmdKind::Target if arrival == Arrival::Renewal => {
                 // Same request: renew its lease; a changed target was planned above.
-                self.requests.renew(now_ns, &cmd.header);
+                self.core.requests.renew(now_ns, &cmd.header);
                 if !renewal {
-                    self.supervisor.target();
-                    self.reached = false;
+                    self.core.gate.target();
+                    self.phase = ArmPhase::Moving;
                 }
             }
-            arm_cmd::VELOCITY => {
-                self.finish(now_ns, outcome::ABORTED, detail::SUPERSEDED);
-                self.supervisor.direct(now_ns, cmd.header.stamp_ns);
+            ArmCmdKind::Velocity => {
+                self.finish(now_ns, Outcome::Aborted, Detail::Superseded);
+                self.core.gate.direct(now_ns, cmd.header.stamp_ns);
                 self.qd_ref = cmd.qd;
                 self.request_id = cmd.request_id;
-                self.reached = false;
+                self.phase = ArmPhase::Moving;
             }
-            arm_cmd::TARGET => {
-                self.requests.start(
+            ArmCmdKind::Target => {
+                self.core.requests.start(
                     now_ns,
                     &cmd.header,
                     cmd.request_id,
                     cmd.kind,
                     cmd.deadline_ns,
                 );
-                self.supervisor.target();
+                self.core.gate.target();
                 self.request_id = cmd.request_id;
-                self.reached = false;
+                self.phase = ArmPhase::Moving;
             }
-            arm_cmd::STOP => {
-                self.finish(now_ns, outcome::ABORTED, detail::STOPPED);
-                self.supervisor.stop();
-                self.movement.hold();
-                self.gripper_cmd = gripper_cmd::HOLD;
-                self.stop_now = true;
+            ArmCmdKind::Stop => {
+                self.finish(now_ns, Outcome::Aborted, Detail::Stopped);
+                self.core.gate.stop();
+                self.hold_now();
             }
-            arm_cmd::ESTOP => {
-                self.finish(now_ns, outcome::ABORTED, detail::STOPPED);
-                self.supervisor.estop();
-                self.movement.hold();
-                self.gripper_cmd = gripper_cmd::HOLD;
-                self.stop_now = true;
+            ArmCmdKind::Estop => {
+                self.finish(now_ns, Outcome::Aborted, Detail::Stopped);
+                self.core.gate.estop();
+                self.hold_now();
             }
-            arm_cmd::RESET => {
-                let was_latched = self.supervisor.estop_latched();
-                self.supervisor.reset();
-                if was_latched && self.initialized {
+            ArmCmdKind::Reset => {
+                let was_latched = self.core.gate.estop_latched();
+                self.core.gate.reset();
+                if was_latched && self.initialized() {
                     self.movement.reset_to(self.q_meas);
                 }
             }
-            arm_cmd::GRIPPER_OPEN => self.gripper_cmd = gripper_cmd::OPEN,
-            arm_cmd::GRIPPER_CLOSE => self.gripper_cmd = gripper_cmd::CLOSE,
-            _ => {}
+            ArmCmdKind::GripperOpen => self.gripper_cmd = gripper_cmd::OPEN,
+            ArmCmdKind::GripperClose => self.gripper_cmd = gripper_cmd::CLOSE,
+            ArmCmdKind::None => {}
         }
+    }
+
+    /// STOP and ESTOP: the joints and the gripper hold, the commands go out at once.
+    fn hold_now(&mut self) {
+        self.movement.hold();
+        self.gripper_cmd = gripper_cmd::HOLD;
+        self.core.stop_now();
     }
 
     fn check_velocity(&self, qd: &Joints) -> Result<(), Rejection> {
@@ -401,43 +349,35 @@ impl Olara {
     }
 
     fn supervise(&mut self, now_ns: u64, cards_ok: bool) {
-        if self.supervisor.tick(now_ns) {
+        let (q, t) = (self.q_meas, *self.movement.target());
+        if self.core.supervise(now_ns, || report_result(q, t)) {
             self.movement.hold();
-            self.stop_now = true;
         }
-        if let Some((outcome, why)) = self.requests.expired(now_ns) {
-            self.finish(now_ns, outcome, why);
-            self.supervisor.force_stop();
-            self.movement.hold();
-            self.lease_expired = why == detail::LEASE_EXPIRED;
-            self.stop_now = true;
-        }
-        if !self.initialized && self.cards[0].heard() && self.cards[1].heard() {
+        if !self.initialized() && self.cards[0].heard() && self.cards[1].heard() {
             self.movement.reset_to(self.q_meas);
-            self.initialized = true;
+            self.phase = ArmPhase::Moving;
         }
-        let hold = !cards_ok && self.supervisor.mode() == mode::TARGET;
+        let mode = self.core.gate.mode();
+        let hold = !cards_ok && mode == Mode::Target;
         if hold && !self.card_hold {
             self.movement.hold();
-            self.stop_now = true;
+            self.core.stop_now();
         }
-        if !hold && self.card_hold && self.supervisor.mode() == mode::TARGET {
+        if !hold && self.card_hold && mode == Mode::Target {
             // The cards answer again: plan the target anew from the measured joints.
             let (target, v) = (*self.movement.target(), self.target_v);
             self.movement.reset_to(self.q_meas);
             if self.movement.start_target(&target, &v).is_err() {
-                self.finish(now_ns, outcome::ABORTED, detail::NO_PROFILE);
-                self.supervisor.force_stop();
-                self.stop_now = true;
+                self.end_target(now_ns, Outcome::Aborted, Detail::NoProfile);
             }
         }
         self.card_hold = hold;
-        if !cards_ok && self.supervisor.mode() == mode::DIRECT {
-            self.supervisor.force_stop();
+        if !cards_ok && mode == Mode::Direct {
+            self.core.gate.force_stop();
             self.movement.hold();
-            self.stop_now = true;
+            self.core.stop_now();
         }
-        if self.initialized && self.cards.iter().any(CardMonitor::fault) {
+        if self.initialized() && self.cards.iter().any(CardMonitor::fault) {
             // A faulted or tripped card holds its joints where they are: follow them, so
             // that re-enabling does not pull the arm back to an old setpoint.
             self.movement.reset_to(self.q_meas);
@@ -446,25 +386,28 @@ impl Olara {
 
     fn move_joints(&mut self, now_ns: u64) {
         self.at_limit = 0;
-        match self.supervisor.mode() {
-            mode::DIRECT => self.at_limit = self.movement.step_direct(&self.qd_ref),
-            mode::TARGET if self.card_hold => self.movement.hold(),
-            mode::TARGET => {
+        match self.core.gate.mode() {
+            Mode::Direct => self.at_limit = self.movement.step_direct(&self.qd_ref),
+            Mode::Target if self.card_hold => self.movement.hold(),
+            Mode::Target => {
                 let progress = match self.movement.step_target() {
                     Ok(p) => p,
                     Err(_) => {
-                        self.finish(now_ns, outcome::ABORTED, detail::NO_PROFILE);
-                        self.supervisor.force_stop();
-                        self.stop_now = true;
+                        let (q, t) = (self.q_meas, *self.movement.target());
+                        self.core
+                            .end_target(now_ns, Outcome::Aborted, Detail::NoProfile, || {
+                                report_result(q, t)
+                            });
                         return;
                     }
                 };
-                if progress == Progress::Finished && !self.reached {
+                if progress == Progress::Finished && self.phase == ArmPhase::Moving {
                     let t = self.movement.target();
-                    self.reached =
-                        (0..ARM_JOINTS).all(|k| (self.q_meas[k] - t[k]).abs() < REACHED_TOLERANCE);
-                    if self.reached {
-                        self.finish(now_ns, outcome::DONE, detail::NONE);
+                    let reached = (0..ARM_JOINTS)
+                        .all(|k| (self.q_meas[k] - t[k]).abs() < ARM_REACHED_TOLERANCE);
+                    if reached {
+                        self.phase = ArmPhase::Reached;
+                        self.finish(now_ns, Outcome::Done, Detail::None);
                     }
                 }
             }
@@ -474,7 +417,11 @@ impl Olara {
 
     fn send(&mut self, bus: &mut impl CanBus, enable: bool) {
         let sp = *self.movement.setpoint();
-        let q = if self.initialized { sp.q } else { self.q_meas };
+        let q = if self.initialized() {
+            sp.q
+        } else {
+            self.q_meas
+        };
         for (c, card) in ArmCard::ALL.into_iter().enumerate() {
             let first = card.first_joint();
             let mut jq = [0.0; 3];
@@ -491,39 +438,23 @@ impl Olara {
                 counter: self.can_counter[c],
             };
             self.can_counter[c] = map::next_counter(self.can_counter[c]);
-            self.transmit(bus, m.encode());
-        }
-    }
-
-    fn transmit(&mut self, bus: &mut impl CanBus, frame: Result<CanFrame, map::CanMapError>) {
-        match frame {
-            Ok(f) if bus.send(&f).is_ok() => self.values.can_tx += 1,
-            _ => self.values.can_errors += 1,
+            self.core.transmit(bus, m.encode());
         }
     }
 
     fn publish(&mut self, now_ns: u64, io: &mut impl ArmIo) {
         let sp = *self.movement.setpoint();
-        let mode = self.supervisor.mode();
-        let mut flags = self.supervisor.flags();
-        if self.cards.iter_mut().any(|c| c.silent(now_ns)) {
-            flags |= status::CARD_SILENT;
-        }
-        if self.cards.iter().any(|c| c.fault()) {
-            flags |= status::CARD_FAULT;
-        }
-        if self.reached && mode == mode::TARGET {
-            flags |= status::TARGET_REACHED;
-        }
+        let mode = self.core.gate.mode();
+        let silent = self.cards.iter_mut().any(|c| c.silent(now_ns));
+        let fault = self.cards.iter().any(|c| c.fault());
+        let mut flags = self
+            .core
+            .flags(silent, fault, self.phase == ArmPhase::Reached);
         if self.at_limit != 0 || self.hard_stop != 0 {
             flags |= status::AT_LIMIT;
         }
-        if self.lease_expired {
-            flags |= status::LEASE_EXPIRED;
-        }
-        let seq = self.state.header.seq + 1;
         self.state = ArmState {
-            header: Header::new(self.sender, seq, now_ns),
+            header: self.core.next_header(&self.state.header, now_ns),
             q: self.q_meas,
             qd: self.qd_est,
             q_cmd: sp.q,
@@ -531,19 +462,31 @@ impl Olara {
             q_target: *self.movement.target(),
             wrench: self.wrench,
             gripper: self.gripper_state,
-            mode,
+            mode: mode.code(),
             flags,
             _reserved: 0,
-            rejected: self.supervisor.rejected(),
-            last_cmd_seq: self.supervisor.last_cmd_seq(),
+            rejected: self.core.gate.rejected(),
+            last_cmd_seq: self.core.gate.last_cmd_seq(),
             request_id: self.request_id,
         };
         io.publish_state(&self.state);
-        self.requests.drain(now_ns, |r| io.publish_report(r));
-        self.values.rejected = self.supervisor.rejected();
-        self.values.steps += 1;
-        self.values.mode = mode;
-        self.values.flags = flags;
-        self.shared.store(&self.values);
+        self.core.publish_tail(now_ns, flags, io);
+    }
+}
+
+/// The result of an arm report: the measured joints, and their largest distance from the
+/// target.
+fn report_result(q: Joints, target: Joints) -> ([f64; 6], f64) {
+    let error = (0..ARM_JOINTS)
+        .map(|k| (q[k] - target[k]).abs())
+        .fold(0.0, f64::max);
+    (q, error)
+}
+
+crate::operative_layer!(Olara, "OLARA", ArmCommand, ArmIo, MemoryArmIo, IceoryxArmIo);
+
+impl FromKnowledgeBase for Olara {
+    fn build(kb: &KnowledgeBase, _initial: Pose2) -> Self {
+        Olara::new(kb)
     }
 }

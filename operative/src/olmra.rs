@@ -12,12 +12,13 @@
 //! locks or blocks; everything is allocated in [`Olmra::new`].
 //!
 //! Choices made here:
-//! - Requests (see [`crate::requests`]): a TARGET is leased and may carry a deadline; it
+//! - Requests (see [`rt_core::requests`]): a TARGET is leased and may carry a deadline; it
 //!   ends with one report on `base/report` (DONE, TIMEOUT, OBSTACLE after
 //!   [`BLOCKED_GIVE_UP`] s without a free direction, REJECTED, ABORTED). A lost lease
 //!   stops the base and sets [`status::LEASE_EXPIRED`] until the next motion command.
-//! - TARGET: when the navigation reports the target reached, [`status::TARGET_REACHED`] is
-//!   set and the mode stays TARGET at zero velocity, holding the target and its request id,
+//! - TARGET: the target's [`TargetPhase`] says whether the base drives, is blocked (and
+//!   since when) or has reached it. When the navigation reports the target reached,
+//!   [`status::TARGET_REACHED`] is set and the mode stays TARGET at zero velocity, holding the target and its request id,
 //!   until the next command. The speed limit of a target command: 0 means
 //!   `navigation.v_max`, a larger value is clamped to it, a negative one is rejected.
 //! - Immediate stops (the wheel commands go to zero in the same cycle, without the rate
@@ -32,61 +33,71 @@
 //! - The card's `WatchdogTripped` bit counts as a card fault, but the layer keeps sending
 //!   `Enable = 1` (with zero speed) outside ESTOP: that is what re-arms a tripped card.
 
-use crate::counters::{CounterValues, LayerCounters};
+//! - Encoders: the time between two encoder frames is that of their receive stamps (the
+//!   card's send times on the sim bus and in traces), so a host stall that delivers two
+//!   frames back to back does not look like a counter reset; the odometry's own tick
+//!   differencing (`Odometry::update_ticks_checked`) integrates them.
+
 use crate::io::BaseIo;
-use crate::navigation::{NavState, Navigator, ObstacleSet};
-use crate::requests::{Arrival, RequestTracker};
-use crate::sensing::{LaserMemory, SonarBelt, proximity, sonar_points};
-use crate::supervision::{COMMANDS_PER_CYCLE, CardMonitor, Rejection, Supervisor, all_finite};
-use rt_core::can::map::{self, BaseCmd, Message, msg};
+use crate::layer::{FromKnowledgeBase, LayerCore, MAX_RX_PER_CYCLE};
+use crate::navigation::{NavState, Navigator};
+use crate::supervision::{COMMANDS_PER_CYCLE, CardMonitor, Rejection, all_finite};
+use crate::{IceoryxBaseIo, MemoryBaseIo};
+use rt_core::can::map::{BaseCmd, Message, msg};
 use rt_core::can::{CanBus, load::loop_divider};
 use rt_core::config::{BaseGeometry, KnowledgeBase, LaserConfig, SafetyLimits, SonarConfig};
-use rt_core::frames::{
-    BaseCommand, BaseState, Header, SonarRing, base_cmd, detail, mode, outcome, status,
-};
-use rt_core::odometry::{Odometry, Pose2, wrap_angle};
-use std::f64::consts::TAU;
-use std::sync::Arc;
-
-/// At most this many CAN frames are drained per cycle (the rest wait for the next one).
-pub const MAX_RX_PER_CYCLE: usize = 128;
+use rt_core::frames::{BaseCommand, BaseState, Header, SonarRing, status};
+use rt_core::odometry::{Odometry, Pose2, Wheels, wrap_angle};
+use rt_core::requests::{Arrival, BaseCmdKind, Detail, Mode, Outcome};
+use rt_core::sensing::{LaserMemory, ObstacleSet, SonarBelt, proximity, sonar_points};
 
 /// An encoder increment implying a wheel speed above this multiple of the wheel speed
 /// limit is taken as a counter reset, not as motion.
 pub const ENCODER_JUMP_FACTOR: f64 = 3.0;
 
-/// The shortest interval the jump check assumes between two encoder frames (s). Frames are
-/// stamped on receipt, and after a stall of the host or the bus two frames that the card
-/// sent far apart arrive back to back: the check must not mistake that motion for a
-/// counter reset (this VM stalls for up to ~100 ms).
-pub const ENCODER_STALL_TOLERANCE: f64 = 0.25;
+/// The shortest interval the jump check assumes between two encoder frames (s): the
+/// receive stamps of two frames of one card are never closer than about its period, and
+/// this floor keeps a stamp jitter from making a small step look like a jump.
+pub const ENCODER_DT_FLOOR: f64 = 0.02;
 
 /// A target whose way stays blocked (no free direction) for this long ends with outcome
 /// OBSTACLE and the base stops (s).
 pub const BLOCKED_GIVE_UP: f64 = 10.0;
 
-/// The operative layer of the mobile base.
-pub struct Olmra {
-    sender: u32,
-    period_ns: u64,
-    dt: f64,
-    divider: u64,
+/// Where the base is with its target (meaningful in TARGET mode).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TargetPhase {
+    /// Driving towards it.
+    Driving,
+    /// No free direction since `since_ns`.
+    Blocked {
+        /// When the way was first found blocked (ns).
+        since_ns: u64,
+    },
+    /// Reached: the base holds it at zero velocity until the next command.
+    Reached,
+}
+
+/// The parameters of OLMRA, from the knowledge base, never changed after start.
+#[derive(Debug, Clone)]
+struct Params {
     geometry: BaseGeometry,
-    sonar_cfg: SonarConfig,
-    laser_cfg: LaserConfig,
+    sonar: SonarConfig,
+    laser: LaserConfig,
     safety: SafetyLimits,
     v_max: f64,
     omega_max: f64,
-    rad_per_tick: f64,
-    supervisor: Supervisor,
-    requests: RequestTracker,
-    lease_expired: bool,
-    blocked_since_ns: Option<u64>,
+}
+
+/// The operative layer of the mobile base.
+pub struct Olmra {
+    core: LayerCore,
+    p: Params,
     card: CardMonitor,
     status_fault: bool,
     odometry: Odometry,
-    last_enc: Option<(u64, i32, i32)>,
-    wheel_meas: (f64, f64),
+    last_enc: Option<(u64, u64)>,
+    wheel_meas: Wheels<f64>,
     belt: SonarBelt,
     ring_ready: bool,
     laser: LaserMemory,
@@ -97,22 +108,17 @@ pub struct Olmra {
     target: Pose2,
     target_speed: f64,
     request_id: u64,
-    reached: bool,
-    blocked: bool,
+    phase: TargetPhase,
     proximity_stop: bool,
     nearest: f64,
-    wheel_cmd: (f64, f64),
+    wheel_cmd: Wheels<f64>,
     /// The navigator's velocity reference must be set from the wheel commands before its
     /// next step: it takes over (a new target) or the wheels were stopped under it.
     nav_resync: bool,
-    stop_now: bool,
     /// A target is paused because a card is silent or faulted: zero speed until it answers
     /// again, then navigation resumes (a transient stall must not abandon the target).
     card_hold: bool,
-    cycle: u64,
     can_counter: u8,
-    values: CounterValues,
-    shared: Arc<LayerCounters>,
     state: BaseState,
     ring: SonarRing,
 }
@@ -123,33 +129,27 @@ impl Olmra {
     /// it uses is allocated here.
     pub fn new(kb: &KnowledgeBase, initial: Pose2) -> Self {
         let rate_hz = kb.base_rate_hz();
-        let period_ns = (1e9 / rate_hz).round() as u64;
         let divider = u64::from(loop_divider(&msg::BASE_CMD, rate_hz));
+        let core = LayerCore::new(kb, kb.agents.olmra.id, rate_hz, divider);
         let initial = Pose2 {
             theta: wrap_angle(initial.theta),
             ..initial
         };
         Self {
-            sender: kb.agents.olmra.id,
-            period_ns,
-            dt: period_ns as f64 * 1e-9,
-            divider,
-            geometry: kb.base.clone(),
-            sonar_cfg: kb.sonar.clone(),
-            laser_cfg: kb.laser.clone(),
-            safety: kb.safety.clone(),
-            v_max: kb.navigation.v_max,
-            omega_max: kb.navigation.omega_max,
-            rad_per_tick: TAU / f64::from(kb.base.encoder_ticks_per_rev.max(1)),
-            supervisor: Supervisor::new(kb.safety.command_watchdog, kb.safety.command_max_age),
-            requests: RequestTracker::new(kb.agents.olmra.id, kb.safety.target_lease),
-            lease_expired: false,
-            blocked_since_ns: None,
-            card: CardMonitor::new(divider * period_ns),
+            card: CardMonitor::new(core.divider() * core.period_ns()),
+            core,
+            p: Params {
+                geometry: kb.base.clone(),
+                sonar: kb.sonar.clone(),
+                laser: kb.laser.clone(),
+                safety: kb.safety.clone(),
+                v_max: kb.navigation.v_max,
+                omega_max: kb.navigation.omega_max,
+            },
             status_fault: false,
             odometry: Odometry::new(&kb.base, initial),
             last_enc: None,
-            wheel_meas: (0.0, 0.0),
+            wheel_meas: Wheels::default(),
             belt: SonarBelt::new(kb.sonar.range_max),
             ring_ready: false,
             laser: LaserMemory::new(&kb.laser),
@@ -160,36 +160,16 @@ impl Olmra {
             target: initial,
             target_speed: kb.navigation.v_max,
             request_id: 0,
-            reached: false,
-            blocked: false,
+            phase: TargetPhase::Driving,
             proximity_stop: false,
             nearest: f64::INFINITY,
-            wheel_cmd: (0.0, 0.0),
+            wheel_cmd: Wheels::default(),
             nav_resync: true,
-            stop_now: false,
             card_hold: false,
-            cycle: 0,
             can_counter: 0,
-            values: CounterValues::default(),
-            shared: Arc::new(LayerCounters::default()),
             state: BaseState::default(),
             ring: SonarRing::default(),
         }
-    }
-
-    /// The counters shared with the status publisher.
-    pub fn counters(&self) -> Arc<LayerCounters> {
-        Arc::clone(&self.shared)
-    }
-
-    /// The cycle period (ns).
-    pub fn period_ns(&self) -> u64 {
-        self.period_ns
-    }
-
-    /// Send `BASE_CMD` every this many cycles (`can::load::loop_divider`).
-    pub fn divider(&self) -> u64 {
-        self.divider
     }
 
     /// The state published by the last step.
@@ -202,25 +182,20 @@ impl Olmra {
         self.odometry.pose()
     }
 
+    /// Where the base is with its target.
+    pub fn phase(&self) -> TargetPhase {
+        self.phase
+    }
+
     /// The obstacle points (R_B) used by the last step.
     pub fn obstacles(&self) -> &ObstacleSet {
         &self.obstacles
     }
 
-    /// The counters as the last step left them.
-    pub fn counter_values(&self) -> CounterValues {
-        self.values
-    }
-
-    /// Why the last rejected command was rejected.
-    pub fn last_rejection(&self) -> Option<Rejection> {
-        self.supervisor.last_rejection()
-    }
-
     /// One cycle at time `now_ns` (see the module documentation for the order).
     pub fn step(&mut self, now_ns: u64, bus: &mut impl CanBus, io: &mut impl BaseIo) {
         self.receive(now_ns, bus);
-        let (pose, laser_cfg, laser) = (self.odometry.pose(), &self.laser_cfg, &mut self.laser);
+        let (pose, laser_cfg, laser) = (self.odometry.pose(), &self.p.laser, &mut self.laser);
         io.newest_laser(|scan| {
             laser.update(laser_cfg, scan, pose, now_ns);
         });
@@ -231,193 +206,179 @@ impl Olmra {
                 None => break,
             }
         }
-        if self.supervisor.tick(now_ns) {
-            self.stop_now = true;
-        }
-        if let Some((outcome, why)) = self.requests.expired(now_ns) {
-            self.end_target(now_ns, outcome, why);
-        }
-        let hold = !cards_ok && self.supervisor.mode() == mode::TARGET;
+        let (p, target) = (self.odometry.pose(), self.target);
+        self.core.supervise(now_ns, || report_result(p, target));
+        let mode = self.core.gate.mode();
+        let hold = !cards_ok && mode == Mode::Target;
         if hold && !self.card_hold {
-            self.stop_now = true;
+            self.core.stop_now();
         }
         self.card_hold = hold;
-        if !cards_ok && self.supervisor.mode() == mode::DIRECT {
-            self.supervisor.force_stop();
-            self.stop_now = true;
+        if !cards_ok && mode == Mode::Direct {
+            self.core.gate.force_stop();
+            self.core.stop_now();
         }
         self.perceive(now_ns);
         let (v, omega) = self.motion(now_ns);
         self.wheels(v, omega);
-        if self.stop_now || self.cycle.is_multiple_of(self.divider) {
-            self.send(bus, !self.supervisor.estop_latched());
+        if self.core.send_due() {
+            self.send(bus, !self.core.gate.estop_latched());
         }
-        self.stop_now = false;
         self.publish(now_ns, io);
-        self.cycle += 1;
     }
 
     /// Sends the final wheel command with the motors disabled (end of the loop).
     pub fn shutdown(&mut self, bus: &mut impl CanBus) {
-        self.wheel_cmd = (0.0, 0.0);
+        self.wheel_cmd = Wheels::default();
         self.send(bus, false);
-        self.shared.store(&self.values);
+        self.core.shutdown();
     }
 
     fn receive(&mut self, now_ns: u64, bus: &mut impl CanBus) {
-        for _ in 0..MAX_RX_PER_CYCLE {
-            let frame = match bus.try_recv() {
-                Ok(Some(f)) => f,
-                Ok(None) => break,
-                Err(_) => {
-                    self.values.can_errors += 1;
-                    break;
+        let mut budget = MAX_RX_PER_CYCLE;
+        while let Some((m, stamp_ns)) = self.core.next_message(bus, &mut budget) {
+            match m {
+                Message::BaseEnc(e) => {
+                    let ticks = Wheels {
+                        right: e.ticks_right,
+                        left: e.ticks_left,
+                    };
+                    self.encoders(now_ns, stamp_ns, ticks);
                 }
-            };
-            self.values.can_rx += 1;
-            match map::decode(&frame) {
-                Ok(Message::BaseEnc(e)) => self.encoders(now_ns, e.ticks_left, e.ticks_right),
-                Ok(Message::BaseStatus(s)) => {
+                Message::BaseStatus(s) => {
                     self.status_fault = s.fault || s.watchdog_tripped;
                     self.card.set_fault(self.status_fault);
                 }
-                Ok(Message::Sonar(s)) => {
-                    if self.belt.block(s.block, &s.ranges) {
-                        self.ring_ready = true;
-                    }
+                Message::Sonar(s) if self.belt.block(s.block, &s.ranges) => {
+                    self.ring_ready = true;
                 }
-                Ok(_) => {} // Another loop's traffic on the shared bus.
-                Err(_) => self.values.can_errors += 1,
+                _ => {} // Another loop's traffic on the shared bus.
             }
         }
     }
 
-    /// Odometry from the encoder counts, and the measured wheel speeds. An increment
-    /// faster than [`ENCODER_JUMP_FACTOR`] × the wheel speed limit (a card that restarted
-    /// its counters, a corrupted frame) is not integrated: it only resets the reference.
-    fn encoders(&mut self, now_ns: u64, left: i32, right: i32) {
+    /// Odometry from the encoder counts, and the measured wheel speeds. The interval is
+    /// that of the frames' receive stamps (the receipt times when the bus gives no
+    /// increasing stamps). An increment faster than [`ENCODER_JUMP_FACTOR`] × the wheel
+    /// speed limit (a card that restarted its counters, a corrupted frame) is not
+    /// integrated: it only resets the reference, and counts as a CAN error.
+    fn encoders(&mut self, now_ns: u64, stamp_ns: u64, ticks: Wheels<i32>) {
         self.card.seen(now_ns, self.status_fault);
-        if let Some((t0, l0, r0)) = self.last_enc {
-            let dt = now_ns.saturating_sub(t0) as f64 * 1e-9;
-            let (dl, dr) = (left.wrapping_sub(l0), right.wrapping_sub(r0));
-            let (wl, wr) = (
-                f64::from(dl) * self.rad_per_tick,
-                f64::from(dr) * self.rad_per_tick,
-            );
-            let limit = ENCODER_JUMP_FACTOR
-                * self.geometry.wheel_speed_max
-                * dt.max(ENCODER_STALL_TOLERANCE);
-            if wl.abs() > limit || wr.abs() > limit {
-                self.values.can_errors += 1;
-            } else {
-                let r = self.geometry.wheel_radius;
-                self.odometry.step(wl * r, wr * r);
-                if dt > 0.5 * self.dt {
-                    self.wheel_meas = (wr / dt, wl / dt);
-                }
+        let dt = match self.last_enc {
+            Some((s0, _)) if stamp_ns > s0 => (stamp_ns - s0) as f64 * 1e-9,
+            Some((_, t0)) => now_ns.saturating_sub(t0) as f64 * 1e-9,
+            None => 0.0,
+        };
+        self.last_enc = Some((stamp_ns, now_ns));
+        let g = &self.p.geometry;
+        let max_advance =
+            ENCODER_JUMP_FACTOR * g.wheel_speed_max * g.wheel_radius * dt.max(ENCODER_DT_FLOOR);
+        match self.odometry.update_ticks_checked(ticks, max_advance) {
+            Ok(d) if dt > 0.5 * self.core.dt() => {
+                self.wheel_meas = Wheels {
+                    right: d.right / g.wheel_radius / dt,
+                    left: d.left / g.wheel_radius / dt,
+                };
             }
+            Ok(_) => {}
+            Err(_) => self.core.can_error(),
         }
-        self.last_enc = Some((now_ns, left, right));
     }
 
     fn card_ok(&mut self, now_ns: u64) -> bool {
         !self.card.silent(now_ns) && !self.card.fault()
     }
 
-    /// Ends the running target (lease expired, deadline passed, blocked for good) with
-    /// `outcome` and `why`; the base stops at once.
-    fn end_target(&mut self, now_ns: u64, outcome: u32, why: u32) {
-        self.finish(now_ns, outcome, why);
-        self.supervisor.force_stop();
-        self.lease_expired = why == detail::LEASE_EXPIRED;
-        self.stop_now = true;
+    /// Ends the running target for a safety rule (blocked for good), the base stopping
+    /// at once.
+    fn end_target(&mut self, now_ns: u64, outcome: Outcome, why: Detail) {
+        self.leave_blocked();
+        let (p, target) = (self.odometry.pose(), self.target);
+        self.core
+            .end_target(now_ns, outcome, why, || report_result(p, target));
     }
 
     /// Ends the running request with its report: the odometry pose and its distance
     /// from the target.
-    fn finish(&mut self, now_ns: u64, outcome: u32, why: u32) {
-        self.blocked_since_ns = None;
-        if !self.requests.is_active() {
-            return; // every direct-mode command passes here: nothing to end
-        }
-        let p = self.odometry.pose();
-        let error = (p.x - self.target.x).hypot(p.y - self.target.y);
-        let result = [p.x, p.y, p.theta, 0.0, 0.0, 0.0];
-        self.requests.end(now_ns, outcome, why, result, error);
+    fn finish(&mut self, now_ns: u64, outcome: Outcome, why: Detail) {
+        self.leave_blocked();
+        let (p, target) = (self.odometry.pose(), self.target);
+        self.core
+            .finish(now_ns, outcome, why, || report_result(p, target));
     }
 
-    /// The layer's check of a command's fields, then the supervisor's gate.
+    fn leave_blocked(&mut self) {
+        if matches!(self.phase, TargetPhase::Blocked { .. }) {
+            self.phase = TargetPhase::Driving;
+        }
+    }
+
+    /// The layer's check of a command's fields, then the gate.
     fn command(&mut self, now_ns: u64, cmd: &BaseCommand, cards_ok: bool) {
-        let arrival = if cmd.kind == base_cmd::TARGET {
-            self.requests.classify(&cmd.header, cmd.request_id)
-        } else {
-            Arrival::New
-        };
+        let kind = BaseCmdKind::try_from(cmd.kind);
+        let is_target = kind == Ok(BaseCmdKind::Target);
+        let arrival = self.core.arrival(&cmd.header, is_target, cmd.request_id);
         if arrival == Arrival::Ended {
             return;
         }
-        let (motion, validity) = match cmd.kind {
-            base_cmd::NONE => return,
-            base_cmd::VELOCITY => (true, self.check_velocity(cmd.v, cmd.omega)),
-            base_cmd::TARGET => (true, check_target(&cmd.target, cmd.max_speed)),
-            base_cmd::STOP | base_cmd::ESTOP | base_cmd::RESET => (false, Ok(())),
-            k => (false, Err(Rejection::UnknownKind(k))),
+        let (motion, validity) = match kind {
+            Ok(BaseCmdKind::None) => return,
+            Ok(BaseCmdKind::Velocity) => (true, self.check_velocity(cmd.v, cmd.omega)),
+            Ok(BaseCmdKind::Target) => (true, check_target(&cmd.target, cmd.max_speed)),
+            Ok(BaseCmdKind::Stop | BaseCmdKind::Estop | BaseCmdKind::Reset) => (false, Ok(())),
+            Err(e) => (false, Err(Rejection::UnknownKind(e.value))),
         };
         if let Err(r) = self
-            .supervisor
-            .gate(now_ns, &cmd.header, motion, cards_ok, validity)
+            .core
+            .check(now_ns, &cmd.header, motion, cards_ok, validity)
         {
-            if cmd.kind == base_cmd::TARGET {
-                self.requests
-                    .rejected(&cmd.header, cmd.request_id, cmd.kind, r);
-            }
+            let target = is_target.then_some((cmd.request_id, cmd.kind));
+            self.core.refuse(&cmd.header, target, r);
             return;
         }
-        if motion {
-            self.lease_expired = false;
-        }
-        match cmd.kind {
-            base_cmd::TARGET if arrival == Arrival::Renewal => {
-                self.requests.renew(now_ns, &cmd.header);
+        self.core.accept(&cmd.header, motion);
+        let Ok(kind) = kind else { return };
+        match kind {
+            BaseCmdKind::Target if arrival == Arrival::Renewal => {
+                self.core.requests.renew(now_ns, &cmd.header);
                 let same = cmd.target[0] == self.target.x
                     && cmd.target[1] == self.target.y
                     && wrap_angle(cmd.target[2]) == self.target.theta;
-                if !same && self.supervisor.mode() == mode::TARGET {
+                if !same && self.core.gate.mode() == Mode::Target {
                     self.set_target(cmd);
                 }
             }
-            base_cmd::VELOCITY => {
-                self.finish(now_ns, outcome::ABORTED, detail::SUPERSEDED);
-                self.supervisor.direct(now_ns, cmd.header.stamp_ns);
+            BaseCmdKind::Velocity => {
+                self.finish(now_ns, Outcome::Aborted, Detail::Superseded);
+                self.core.gate.direct(now_ns, cmd.header.stamp_ns);
                 self.cmd_v = cmd.v;
                 self.cmd_omega = cmd.omega;
                 self.request_id = cmd.request_id;
-                self.reached = false;
-                self.blocked = false;
+                self.phase = TargetPhase::Driving;
             }
-            base_cmd::TARGET => {
-                self.requests.start(
+            BaseCmdKind::Target => {
+                self.core.requests.start(
                     now_ns,
                     &cmd.header,
                     cmd.request_id,
                     cmd.kind,
                     cmd.deadline_ns,
                 );
-                self.supervisor.target();
+                self.core.gate.target();
                 self.set_target(cmd);
             }
-            base_cmd::STOP => {
-                self.finish(now_ns, outcome::ABORTED, detail::STOPPED);
-                self.supervisor.stop();
-                self.stop_now = true;
+            BaseCmdKind::Stop => {
+                self.finish(now_ns, Outcome::Aborted, Detail::Stopped);
+                self.core.gate.stop();
+                self.core.stop_now();
             }
-            base_cmd::ESTOP => {
-                self.finish(now_ns, outcome::ABORTED, detail::STOPPED);
-                self.supervisor.estop();
-                self.stop_now = true;
+            BaseCmdKind::Estop => {
+                self.finish(now_ns, Outcome::Aborted, Detail::Stopped);
+                self.core.gate.estop();
+                self.core.stop_now();
             }
-            base_cmd::RESET => self.supervisor.reset(),
-            _ => {}
+            BaseCmdKind::Reset => self.core.gate.reset(),
+            BaseCmdKind::None => {}
         }
     }
 
@@ -430,21 +391,19 @@ impl Olmra {
             theta: wrap_angle(cmd.target[2]),
         };
         self.target_speed = if cmd.max_speed > 0.0 {
-            cmd.max_speed.min(self.v_max)
+            cmd.max_speed.min(self.p.v_max)
         } else {
-            self.v_max
+            self.p.v_max
         };
         self.request_id = cmd.request_id;
-        self.reached = false;
-        self.blocked = false;
-        self.blocked_since_ns = None;
+        self.phase = TargetPhase::Driving;
         self.navigator.reset();
         self.nav_resync = true;
     }
 
     fn check_velocity(&self, v: f64, omega: f64) -> Result<(), Rejection> {
         all_finite(&[v, omega])?;
-        if v.abs() > self.v_max || omega.abs() > self.omega_max {
+        if v.abs() > self.p.v_max || omega.abs() > self.p.omega_max {
             return Err(Rejection::OutOfRange);
         }
         Ok(())
@@ -455,86 +414,102 @@ impl Olmra {
         self.obstacles.clear();
         let laser_fresh = !self.laser.stale(now_ns);
         sonar_points(
-            &self.sonar_cfg,
+            &self.p.sonar,
             self.belt.ranges(),
             laser_fresh,
             &mut self.obstacles,
         );
         self.laser
             .points_into(self.odometry.pose(), now_ns, &mut self.obstacles);
-        self.nearest = self.obstacles.nearest_to_outline(&self.geometry);
+        self.nearest = self.obstacles.nearest_to_outline(&self.p.geometry);
+    }
+
+    /// Whether the navigation steps this cycle: a target not reached, not held.
+    fn navigating(&self) -> bool {
+        self.core.gate.mode() == Mode::Target
+            && self.phase != TargetPhase::Reached
+            && !self.card_hold
     }
 
     /// The requested body velocity of the mode, after the proximity rule.
     fn motion(&mut self, now_ns: u64) -> (f64, f64) {
-        self.blocked = false;
-        let (v, omega) = match self.supervisor.mode() {
-            mode::DIRECT => (self.cmd_v, self.cmd_omega),
-            mode::TARGET if !self.reached && !self.card_hold => {
-                if self.nav_resync {
-                    let (v0, w0) = self.body_command();
-                    self.navigator.sync_velocity(v0, w0);
-                    self.nav_resync = false;
-                }
-                let nav = self.navigator.step(
-                    self.odometry.pose(),
-                    self.target,
-                    &self.obstacles,
-                    self.dt,
-                );
-                match nav.state {
-                    NavState::Reached => {
-                        self.reached = true;
-                        self.stop_now = true;
-                        self.finish(now_ns, outcome::DONE, detail::NONE);
-                        (0.0, 0.0)
-                    }
-                    NavState::Blocked => {
-                        self.blocked = true;
-                        let since = *self.blocked_since_ns.get_or_insert(now_ns);
-                        if now_ns.saturating_sub(since) as f64 * 1e-9 > BLOCKED_GIVE_UP {
-                            self.end_target(now_ns, outcome::OBSTACLE, detail::BLOCKED);
-                            (0.0, 0.0)
-                        } else {
-                            (nav.v, nav.omega)
-                        }
-                    }
-                    NavState::Driving | NavState::Turning => {
-                        self.blocked_since_ns = None;
-                        let k = if nav.v.abs() > self.target_speed {
-                            self.target_speed / nav.v.abs()
-                        } else {
-                            1.0
-                        };
-                        (nav.v * k, nav.omega)
-                    }
-                }
-            }
+        let (v, omega) = match self.core.gate.mode() {
+            Mode::Direct => (self.cmd_v, self.cmd_omega),
+            Mode::Target if self.navigating() => self.navigate(now_ns),
             _ => (0.0, 0.0),
         };
-        let p = proximity(&self.geometry, &self.safety, &self.obstacles, v, omega);
+        let p = proximity(&self.p.geometry, &self.p.safety, &self.obstacles, v, omega);
         self.proximity_stop = p.stop;
-        if p.stop && self.wheel_cmd != (0.0, 0.0) {
-            self.stop_now = true;
+        if p.stop && self.wheel_cmd != Wheels::default() {
+            self.core.stop_now();
         }
         (v * p.scale, omega * p.scale)
     }
 
+    /// One navigation step towards the target, and what its state means for the request.
+    fn navigate(&mut self, now_ns: u64) -> (f64, f64) {
+        if self.nav_resync {
+            let (v0, w0) = self.body_command();
+            self.navigator.sync_velocity(v0, w0);
+            self.nav_resync = false;
+        }
+        let nav = self.navigator.step(
+            self.odometry.pose(),
+            self.target,
+            &self.obstacles,
+            self.core.dt(),
+        );
+        match nav.state {
+            NavState::Reached => {
+                self.phase = TargetPhase::Reached;
+                self.core.stop_now();
+                self.finish(now_ns, Outcome::Done, Detail::None);
+                (0.0, 0.0)
+            }
+            NavState::Blocked => {
+                let since = match self.phase {
+                    TargetPhase::Blocked { since_ns } => since_ns,
+                    _ => now_ns,
+                };
+                self.phase = TargetPhase::Blocked { since_ns: since };
+                if now_ns.saturating_sub(since) as f64 * 1e-9 > BLOCKED_GIVE_UP {
+                    self.end_target(now_ns, Outcome::Obstacle, Detail::Blocked);
+                    (0.0, 0.0)
+                } else {
+                    (nav.v, nav.omega)
+                }
+            }
+            NavState::Driving | NavState::Turning => {
+                self.phase = TargetPhase::Driving;
+                let k = if nav.v.abs() > self.target_speed {
+                    self.target_speed / nav.v.abs()
+                } else {
+                    1.0
+                };
+                (nav.v * k, nav.omega)
+            }
+        }
+    }
+
     /// The body velocity of the current wheel commands.
     fn body_command(&self) -> (f64, f64) {
-        let (r, l) = (self.geometry.wheel_radius, self.geometry.half_track);
-        let (wr, wl) = self.wheel_cmd;
-        (r * (wr + wl) / 2.0, r * (wr - wl) / (2.0 * l))
+        let (r, l) = (self.p.geometry.wheel_radius, self.p.geometry.half_track);
+        let w = self.wheel_cmd;
+        (
+            r * (w.right + w.left) / 2.0,
+            r * (w.right - w.left) / (2.0 * l),
+        )
     }
 
     /// Wheel speeds ω_R = (v + ω·L)/r, ω_L = (v − ω·L)/r, scaled together to the wheel speed
     /// limit and rate-limited by the wheel acceleration limit (not on an immediate stop).
     fn wheels(&mut self, v: f64, omega: f64) {
-        let (r, l) = (self.geometry.wheel_radius, self.geometry.half_track);
+        let g = &self.p.geometry;
+        let (r, l) = (g.wheel_radius, g.half_track);
         let mut wr = (v + omega * l) / r;
         let mut wl = (v - omega * l) / r;
         let m = wr.abs().max(wl.abs());
-        let max = self.geometry.wheel_speed_max;
+        let max = g.wheel_speed_max;
         if m > max {
             wr *= max / m;
             wl *= max / m;
@@ -542,97 +517,90 @@ impl Olmra {
         if !(wr.is_finite() && wl.is_finite()) {
             (wr, wl) = (0.0, 0.0);
         }
-        let immediate = self.stop_now
-            || !self.supervisor.is_moving_mode()
+        let immediate = self.core.stopping_now()
+            || !self.core.gate.is_moving_mode()
             || self.proximity_stop
-            || self.reached;
+            || self.phase == TargetPhase::Reached;
         if immediate {
-            self.wheel_cmd = (0.0, 0.0);
+            self.wheel_cmd = Wheels::default();
             self.nav_resync = true;
             return;
         }
-        let (dr, dl) = (wr - self.wheel_cmd.0, wl - self.wheel_cmd.1);
-        let step = self.geometry.wheel_accel_max * self.dt;
+        let (dr, dl) = (wr - self.wheel_cmd.right, wl - self.wheel_cmd.left);
+        let step = g.wheel_accel_max * self.core.dt();
         let big = dr.abs().max(dl.abs());
         let k = if big > step { step / big } else { 1.0 };
-        self.wheel_cmd = (self.wheel_cmd.0 + k * dr, self.wheel_cmd.1 + k * dl);
+        self.wheel_cmd = Wheels {
+            right: self.wheel_cmd.right + k * dr,
+            left: self.wheel_cmd.left + k * dl,
+        };
     }
 
     fn send(&mut self, bus: &mut impl CanBus, enable: bool) {
         let m = BaseCmd {
-            omega_right: self.wheel_cmd.0,
-            omega_left: self.wheel_cmd.1,
+            omega_right: self.wheel_cmd.right,
+            omega_left: self.wheel_cmd.left,
             enable,
             counter: self.can_counter,
         };
-        self.can_counter = map::next_counter(self.can_counter);
-        match m.encode() {
-            Ok(f) if bus.send(&f).is_ok() => self.values.can_tx += 1,
-            _ => self.values.can_errors += 1,
-        }
+        self.can_counter = rt_core::can::map::next_counter(self.can_counter);
+        self.core.transmit(bus, m.encode());
     }
 
     fn publish(&mut self, now_ns: u64, io: &mut impl BaseIo) {
         let pose = self.odometry.pose();
-        let (r, l) = (self.geometry.wheel_radius, self.geometry.half_track);
-        let (mr, ml) = self.wheel_meas;
-        let mode = self.supervisor.mode();
-        let mut flags = self.supervisor.flags();
-        if self.card.silent(now_ns) {
-            flags |= status::CARD_SILENT;
-        }
-        if self.card.fault() {
-            flags |= status::CARD_FAULT;
-        }
+        let (r, l) = (self.p.geometry.wheel_radius, self.p.geometry.half_track);
+        let w = self.wheel_meas;
+        let mode = self.core.gate.mode();
+        let silent = self.card.silent(now_ns);
+        let mut flags = self.core.flags(
+            silent,
+            self.card.fault(),
+            self.phase == TargetPhase::Reached,
+        );
         if self.proximity_stop {
             flags |= status::PROXIMITY_STOP;
         }
-        if self.reached && mode == mode::TARGET {
-            flags |= status::TARGET_REACHED;
-        }
-        if self.blocked && mode == mode::TARGET {
+        if matches!(self.phase, TargetPhase::Blocked { .. }) && self.navigating() {
             flags |= status::BLOCKED;
         }
         if self.laser.stale(now_ns) {
             flags |= status::LASER_STALE;
         }
-        if self.lease_expired {
-            flags |= status::LEASE_EXPIRED;
-        }
-        let seq = self.state.header.seq + 1;
         self.state = BaseState {
-            header: Header::new(self.sender, seq, now_ns),
+            header: self.core.next_header(&self.state.header, now_ns),
             x: pose.x,
             y: pose.y,
             theta: pose.theta,
-            v: r * (mr + ml) / 2.0,
-            omega: r * (mr - ml) / (2.0 * l),
-            wheel_right: mr,
-            wheel_left: ml,
-            cmd_right: self.wheel_cmd.0,
-            cmd_left: self.wheel_cmd.1,
+            v: r * (w.right + w.left) / 2.0,
+            omega: r * (w.right - w.left) / (2.0 * l),
+            wheel_right: w.right,
+            wheel_left: w.left,
+            cmd_right: self.wheel_cmd.right,
+            cmd_left: self.wheel_cmd.left,
             target: [self.target.x, self.target.y, self.target.theta],
             nearest_obstacle: self.nearest,
-            mode,
+            mode: mode.code(),
             flags,
-            rejected: self.supervisor.rejected(),
-            last_cmd_seq: self.supervisor.last_cmd_seq(),
+            rejected: self.core.gate.rejected(),
+            last_cmd_seq: self.core.gate.last_cmd_seq(),
             request_id: self.request_id,
         };
         io.publish_state(&self.state);
-        self.requests.drain(now_ns, |r| io.publish_report(r));
         if self.ring_ready {
             self.ring_ready = false;
-            self.ring.header = Header::new(self.sender, self.ring.header.seq + 1, now_ns);
+            self.ring.header = Header::new(self.core.sender(), self.ring.header.seq + 1, now_ns);
             self.ring.ranges = *self.belt.ranges();
             io.publish_sonar(&self.ring);
         }
-        self.values.rejected = self.supervisor.rejected();
-        self.values.steps += 1;
-        self.values.mode = mode;
-        self.values.flags = flags;
-        self.shared.store(&self.values);
+        self.core.publish_tail(now_ns, flags, io);
     }
+}
+
+/// The result of a base report: the odometry pose, and its distance from the target.
+fn report_result(p: Pose2, target: Pose2) -> ([f64; 6], f64) {
+    let error = (p.x - target.x).hypot(p.y - target.y);
+    ([p.x, p.y, p.theta, 0.0, 0.0, 0.0], error)
 }
 
 /// A target command's fields: a finite target and a finite, non-negative speed limit.
@@ -643,4 +611,19 @@ fn check_target(target: &[f64; 3], max_speed: f64) -> Result<(), Rejection> {
         return Err(Rejection::OutOfRange);
     }
     Ok(())
+}
+
+crate::operative_layer!(
+    Olmra,
+    "OLMRA",
+    BaseCommand,
+    BaseIo,
+    MemoryBaseIo,
+    IceoryxBaseIo
+);
+
+impl FromKnowledgeBase for Olmra {
+    fn build(kb: &KnowledgeBase, initial: Pose2) -> Self {
+        Olmra::new(kb, initial)
+    }
 }

@@ -8,7 +8,7 @@
 //! the motors disabled, the thread is joined and [`execute`] returns.
 
 use crate::counters::LayerCounters;
-use crate::io::{IceoryxArmIo, IceoryxBaseIo};
+use crate::layer::{FromKnowledgeBase, OperativeLayer, Step};
 use crate::olara::Olara;
 use crate::olmra::Olmra;
 use iceoryx2::node::Node;
@@ -17,7 +17,7 @@ use rt_core::can::map::msg;
 use rt_core::can::sim::SimCanBus;
 use rt_core::can::socketcan::SocketCanBus;
 use rt_core::can::trace::{RecordTap, Recorder, RecorderReport, RecordingBus};
-use rt_core::can::{CanBus, CanBusError, CanFrame};
+use rt_core::can::{CanBus, CanBusError, CanFrame, RxFrame};
 use rt_core::config::{AgentConfig, ConfigError, KnowledgeBase};
 use rt_core::cycle::{CycleBody, RtSettings, RunReport, now_ns, spawn_rt};
 use rt_core::frames::{AgentStatus, Header};
@@ -345,7 +345,7 @@ impl CanBus for AnyBus {
         }
     }
 
-    fn try_recv(&mut self) -> Result<Option<CanFrame>, CanBusError> {
+    fn try_recv(&mut self) -> Result<Option<RxFrame>, CanBusError> {
         match self {
             AnyBus::Sim(b) => b.try_recv(),
             AnyBus::SocketCan(b) => b.try_recv(),
@@ -381,48 +381,31 @@ fn open_bus(
     })
 }
 
-/// The layer of the process.
-enum Layer {
-    Base(Box<Olmra>),
-    Arm(Box<Olara>),
-}
-
-/// The layer with its ports, on the loop thread.
-enum LayerWithIo {
-    Base(Box<Olmra>, IceoryxBaseIo),
-    Arm(Box<Olara>, IceoryxArmIo),
-}
-
 /// The body of the RT loop: the layer, its ports and its bus. Dropping it (when the loop
 /// ends) sends the last command with the motors disabled.
-struct LoopBody {
-    layer: LayerWithIo,
+struct LoopBody<L: OperativeLayer> {
+    layer: L,
+    io: L::IceoryxIo,
     bus: AnyBus,
     // Last: the ports above are closed before their node.
     _node: Node<Ipc>,
 }
 
-impl CycleBody for LoopBody {
+impl<L: OperativeLayer> CycleBody for LoopBody<L> {
     fn step(&mut self, now_ns: u64) {
-        match &mut self.layer {
-            LayerWithIo::Base(l, io) => l.step(now_ns, &mut self.bus, io),
-            LayerWithIo::Arm(l, io) => l.step(now_ns, &mut self.bus, io),
-        }
+        L::IceoryxIo::step(&mut self.layer, now_ns, &mut self.bus, &mut self.io);
     }
 }
 
-impl Drop for LoopBody {
+impl<L: OperativeLayer> Drop for LoopBody<L> {
     fn drop(&mut self) {
-        match &mut self.layer {
-            LayerWithIo::Base(l, _) => l.shutdown(&mut self.bus),
-            LayerWithIo::Arm(l, _) => l.shutdown(&mut self.bus),
-        }
+        self.layer.shutdown(&mut self.bus);
     }
 }
 
 /// How the process ended.
 #[derive(Debug, Clone)]
-pub struct Outcome {
+pub struct RunSummary {
     /// The loop's report (cycles, overruns, realtime grant).
     pub report: RunReport,
     /// The layer's counters at the end.
@@ -431,7 +414,7 @@ pub struct Outcome {
     pub recording: Option<RecorderReport>,
 }
 
-impl fmt::Display for Outcome {
+impl fmt::Display for RunSummary {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let c = &self.counters;
         write!(
@@ -481,7 +464,7 @@ pub const STATUS_INTERVAL: Duration = Duration::from_secs(1);
 
 /// Runs the plan until `stop` is set (or the loop thread ends by itself): starts the
 /// recorder if asked, the RT loop, and publishes the status about once a second.
-pub fn execute(plan: Plan, stop: Arc<AtomicBool>) -> Result<Outcome, RunError> {
+pub fn execute(plan: Plan, stop: Arc<AtomicBool>) -> Result<RunSummary, RunError> {
     let settings = plan.settings();
     execute_with(plan, settings, stop)
 }
@@ -491,21 +474,23 @@ pub fn execute_with(
     plan: Plan,
     settings: RtSettings,
     stop: Arc<AtomicBool>,
-) -> Result<Outcome, RunError> {
+) -> Result<RunSummary, RunError> {
+    match plan.options.role {
+        Role::Base => execute_layer::<Olmra>(plan, settings, stop),
+        Role::Arm => execute_layer::<Olara>(plan, settings, stop),
+    }
+}
+
+/// [`execute_with`] for the layer `L` of the plan's role.
+fn execute_layer<L: FromKnowledgeBase>(
+    plan: Plan,
+    settings: RtSettings,
+    stop: Arc<AtomicBool>,
+) -> Result<RunSummary, RunError> {
     let Plan { options, kb, load } = plan;
     let role = options.role;
-    let (layer, counters, sender) = match role {
-        Role::Base => {
-            let l = Olmra::new(&kb, options.initial_pose);
-            let c = l.counters();
-            (Layer::Base(Box::new(l)), c, kb.agents.olmra.id)
-        }
-        Role::Arm => {
-            let l = Olara::new(&kb);
-            let c = l.counters();
-            (Layer::Arm(Box::new(l)), c, kb.agents.olara.id)
-        }
-    };
+    let layer = L::build(&kb, options.initial_pose);
+    let (counters, sender) = (layer.counters(), layer.sender());
     let (recorder, tap) = match &options.record {
         Some(path) => {
             let (r, t) = Recorder::spawn(path).map_err(|source| RunError::Record {
@@ -547,16 +532,10 @@ pub fn execute_with(
         move || {
             let node = services::node(&node_name)?;
             let bus = open_bus(can, &thread_kb, &node, sender, tap)?;
-            let layer = match layer {
-                Layer::Base(l) => {
-                    LayerWithIo::Base(l, IceoryxBaseIo::open(&node, &thread_kb.robot_id)?)
-                }
-                Layer::Arm(l) => {
-                    LayerWithIo::Arm(l, IceoryxArmIo::open(&node, &thread_kb.robot_id)?)
-                }
-            };
+            let io = L::open_io(&node, &thread_kb.robot_id)?;
             Ok::<_, RunError>(LoopBody {
                 layer,
+                io,
                 bus,
                 _node: node,
             })
@@ -583,7 +562,7 @@ pub fn execute_with(
         None => None,
     };
     let report = joined?;
-    Ok(Outcome {
+    Ok(RunSummary {
         report,
         counters: counters.load(),
         recording,

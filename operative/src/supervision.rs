@@ -19,7 +19,9 @@
 //! - STOP: mode STOPPED at once. ESTOP: latched (mode ESTOP, [`status::ESTOP_LATCHED`])
 //!   until RESET, after which the layer is STOPPED.
 
-use rt_core::frames::{Header, mode, status};
+use rt_core::frames::{Header, status};
+use rt_core::requests::secs_to_ns;
+use rt_core::requests::{Detail, Mode};
 use thiserror::Error;
 
 /// At most this many waiting commands are gated per cycle (the command topic's buffer).
@@ -61,6 +63,22 @@ pub enum Rejection {
     /// The trajectory generator found no profile to the target.
     #[error("no profile to the target")]
     NoProfile,
+}
+
+impl Rejection {
+    /// The [`Detail`] code of a rejection, for the report.
+    pub fn detail(self) -> Detail {
+        match self {
+            Rejection::UnknownKind(_) => Detail::UnknownKind,
+            Rejection::NotFinite => Detail::NotFinite,
+            Rejection::OutOfRange => Detail::OutOfRange,
+            Rejection::Stale | Rejection::FromTheFuture => Detail::Stale,
+            Rejection::Repeated => Detail::Repeated,
+            Rejection::EstopLatched => Detail::EstopLatched,
+            Rejection::CardNotReady => Detail::CardNotReady,
+            Rejection::NoProfile => Detail::NoProfile,
+        }
+    }
 }
 
 /// Checks the stamp of a command against the cycle time: stale or from the future.
@@ -131,8 +149,8 @@ impl SeqFilter {
 /// The operating mode of a layer, its command watchdog, its latched emergency stop and the
 /// command gate's bookkeeping (rejections, last seq).
 #[derive(Debug, Clone)]
-pub struct Supervisor {
-    mode: u32,
+pub struct CommandGate {
+    mode: Mode,
     estop: bool,
     watchdog_fired: bool,
     watchdog_ns: u64,
@@ -144,20 +162,11 @@ pub struct Supervisor {
     last_rejection: Option<Rejection>,
 }
 
-/// Seconds to nanoseconds, saturating (the knowledge base bounds every duration).
-pub fn secs_to_ns(s: f64) -> u64 {
-    if s.is_finite() && s > 0.0 {
-        (s * 1e9).round().min(u64::MAX as f64) as u64
-    } else {
-        0
-    }
-}
-
-impl Supervisor {
+impl CommandGate {
     /// A supervisor in mode IDLE with the watchdog time and the maximum command age (s).
     pub fn new(command_watchdog_s: f64, command_max_age_s: f64) -> Self {
         Self {
-            mode: mode::IDLE,
+            mode: Mode::Idle,
             estop: false,
             watchdog_fired: false,
             watchdog_ns: secs_to_ns(command_watchdog_s),
@@ -170,8 +179,8 @@ impl Supervisor {
         }
     }
 
-    /// The operating mode ([`mode`] code).
-    pub fn mode(&self) -> u32 {
+    /// The operating mode.
+    pub fn mode(&self) -> Mode {
         self.mode
     }
 
@@ -209,7 +218,7 @@ impl Supervisor {
 
     /// True when the layer may move (mode DIRECT or TARGET).
     pub fn is_moving_mode(&self) -> bool {
-        self.mode == mode::DIRECT || self.mode == mode::TARGET
+        matches!(self.mode, Mode::Direct | Mode::Target)
     }
 
     /// The supervisor's part of the gate, after the layer's own check of the command's
@@ -242,24 +251,6 @@ impl Supervisor {
         self.last_cmd_seq = header.seq;
     }
 
-    /// The whole gate in one call: `validity` (the layer's check of the fields), then
-    /// [`check`](Self::check); accepts or counts the rejection.
-    pub fn gate(
-        &mut self,
-        now_ns: u64,
-        header: &Header,
-        is_motion: bool,
-        cards_ready: bool,
-        validity: Result<(), Rejection>,
-    ) -> Result<(), Rejection> {
-        let verdict = validity.and_then(|()| self.check(now_ns, header, is_motion, cards_ready));
-        match verdict {
-            Ok(()) => self.accept(header),
-            Err(r) => self.reject(r),
-        }
-        verdict
-    }
-
     /// Counts a rejected command.
     pub fn reject(&mut self, r: Rejection) {
         self.rejected += 1;
@@ -269,14 +260,14 @@ impl Supervisor {
     /// An accepted direct-mode command: mode DIRECT, watchdog re-armed from the command's
     /// stamp (or now, if that is earlier).
     pub fn direct(&mut self, now_ns: u64, stamp_ns: u64) {
-        self.mode = mode::DIRECT;
+        self.mode = Mode::Direct;
         self.watchdog_fired = false;
         self.watchdog_deadline_ns = Some(stamp_ns.min(now_ns).saturating_add(self.watchdog_ns));
     }
 
     /// An accepted target command: mode TARGET, watchdog disarmed.
     pub fn target(&mut self) {
-        self.mode = mode::TARGET;
+        self.mode = Mode::Target;
         self.watchdog_fired = false;
         self.watchdog_deadline_ns = None;
     }
@@ -284,7 +275,7 @@ impl Supervisor {
     /// An accepted STOP: mode STOPPED (ESTOP stays ESTOP).
     pub fn stop(&mut self) {
         if !self.estop {
-            self.mode = mode::STOPPED;
+            self.mode = Mode::Stopped;
         }
         self.watchdog_deadline_ns = None;
     }
@@ -292,7 +283,7 @@ impl Supervisor {
     /// An accepted ESTOP: latched until [`reset`](Self::reset).
     pub fn estop(&mut self) {
         self.estop = true;
-        self.mode = mode::ESTOP;
+        self.mode = Mode::Estop;
         self.watchdog_deadline_ns = None;
     }
 
@@ -301,7 +292,7 @@ impl Supervisor {
     pub fn reset(&mut self) {
         if self.estop {
             self.estop = false;
-            self.mode = mode::STOPPED;
+            self.mode = Mode::Stopped;
         }
         self.watchdog_fired = false;
     }
@@ -310,7 +301,7 @@ impl Supervisor {
     /// mode becomes STOPPED; IDLE, STOPPED and ESTOP stay.
     pub fn force_stop(&mut self) {
         if self.is_moving_mode() {
-            self.mode = mode::STOPPED;
+            self.mode = Mode::Stopped;
         }
         self.watchdog_deadline_ns = None;
     }
@@ -319,8 +310,8 @@ impl Supervisor {
     /// [`status::WATCHDOG`] set).
     pub fn tick(&mut self, now_ns: u64) -> bool {
         match self.watchdog_deadline_ns {
-            Some(deadline) if self.mode == mode::DIRECT && now_ns >= deadline => {
-                self.mode = mode::STOPPED;
+            Some(deadline) if self.mode == Mode::Direct && now_ns >= deadline => {
+                self.mode = Mode::Stopped;
                 self.watchdog_fired = true;
                 self.watchdog_deadline_ns = None;
                 true
@@ -385,6 +376,22 @@ impl CardMonitor {
 mod tests {
     use super::*;
 
+    /// The gate as a layer uses it: check, then accept or count the rejection.
+    fn gate(
+        s: &mut CommandGate,
+        now: u64,
+        h: &Header,
+        motion: bool,
+        ready: bool,
+    ) -> Result<(), Rejection> {
+        let v = s.check(now, h, motion, ready);
+        match v {
+            Ok(()) => s.accept(h),
+            Err(r) => s.reject(r),
+        }
+        v
+    }
+
     const MS: u64 = 1_000_000;
 
     fn h(sender: u32, seq: u64, stamp: u64) -> Header {
@@ -407,19 +414,19 @@ mod tests {
 
     #[test]
     fn repeats_are_refused_per_sender_and_restarts_accepted() {
-        let mut s = Supervisor::new(0.2, 0.1);
+        let mut s = CommandGate::new(0.2, 0.1);
         let now = 10_000 * MS;
-        assert!(s.gate(now, &h(2, 5, now), true, true, Ok(())).is_ok());
+        assert!(gate(&mut s, now, &h(2, 5, now), true, true).is_ok());
         assert_eq!(
-            s.gate(now, &h(2, 5, now), true, true, Ok(())),
+            gate(&mut s, now, &h(2, 5, now), true, true),
             Err(Rejection::Repeated)
         );
         assert!(
-            s.gate(now, &h(3, 5, now), true, true, Ok(())).is_ok(),
+            gate(&mut s, now, &h(3, 5, now), true, true).is_ok(),
             "other sender"
         );
         assert!(
-            s.gate(now, &h(2, 1, now), true, true, Ok(())).is_ok(),
+            gate(&mut s, now, &h(2, 1, now), true, true).is_ok(),
             "restarted sender"
         );
         assert_eq!(s.rejected(), 1);
@@ -439,11 +446,11 @@ mod tests {
 
     #[test]
     fn watchdog_fires_once_from_the_stamp() {
-        let mut s = Supervisor::new(0.2, 0.1);
+        let mut s = CommandGate::new(0.2, 0.1);
         s.direct(1000 * MS, 990 * MS);
         assert!(!s.tick(1189 * MS));
         assert!(s.tick(1190 * MS));
-        assert_eq!(s.mode(), mode::STOPPED);
+        assert_eq!(s.mode(), Mode::Stopped);
         assert_eq!(s.flags(), status::WATCHDOG);
         assert!(!s.tick(1300 * MS));
         s.direct(1400 * MS, 1400 * MS);
@@ -452,21 +459,21 @@ mod tests {
 
     #[test]
     fn estop_latches_until_reset_then_stopped() {
-        let mut s = Supervisor::new(0.2, 0.1);
+        let mut s = CommandGate::new(0.2, 0.1);
         let now = 10_000 * MS;
         s.estop();
         assert_eq!(
-            s.gate(now, &h(2, 1, now), true, true, Ok(())),
+            gate(&mut s, now, &h(2, 1, now), true, true),
             Err(Rejection::EstopLatched)
         );
         s.stop();
-        assert_eq!(s.mode(), mode::ESTOP);
+        assert_eq!(s.mode(), Mode::Estop);
         assert!(
-            s.gate(now, &h(2, 2, now), false, true, Ok(())).is_ok(),
+            gate(&mut s, now, &h(2, 2, now), false, true).is_ok(),
             "reset is not motion"
         );
         s.reset();
-        assert_eq!((s.mode(), s.flags()), (mode::STOPPED, 0));
+        assert_eq!((s.mode(), s.flags()), (Mode::Stopped, 0));
     }
 
     #[test]

@@ -7,12 +7,13 @@
 mod common;
 
 use common::{ArmRig, malformed_frames};
-use operative::olara::REACHED_TOLERANCE;
+use operative::OperativeLayer as _;
 use operative::supervision::Rejection;
 use rt_core::can::CanBus;
 use rt_core::can::map::{self, Message};
 use rt_core::config::KnowledgeBase;
 use rt_core::frames::{ARM_JOINTS, ArmCommand, ArmState, arm_cmd, gripper, mode, status};
+use rt_core::requests::ARM_REACHED_TOLERANCE as REACHED_TOLERANCE;
 
 const MS: u64 = 1_000_000;
 

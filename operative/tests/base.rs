@@ -4,6 +4,7 @@
 mod common;
 
 use common::{BaseRig, malformed_frames};
+use operative::OperativeLayer as _;
 use operative::supervision::Rejection;
 use rt_core::can::CanBus;
 use rt_core::can::map::{self, Message};

@@ -12,7 +12,8 @@ use assert_no_alloc::{
     AllocDisabler, assert_no_alloc, permit_alloc, reset_violation_count, violation_count,
 };
 use common::{ArmRig, BaseRig, FakeArmCards, FakeBaseCard, malformed_frames};
-use operative::{ArmIo, BaseIo, IceoryxArmIo, IceoryxBaseIo, Olara, Olmra};
+use operative::OperativeLayer as _;
+use operative::{ArmIo, BaseIo, IceoryxArmIo, IceoryxBaseIo, LayerIo, Olara, Olmra};
 use rt_core::can::CanBus;
 use rt_core::can::sim::SimCanBus;
 use rt_core::config::{ArmConfig, KnowledgeBase};
@@ -305,7 +306,12 @@ fn iceoryx_findings(n: usize) -> IceoryxFindings {
                      ac: &SimCanBus,
                      bio: &IceoryxBaseIo,
                      aio: &IceoryxArmIo| {
-        b.sent() + a.sent() + bc.sent() + ac.sent() + bio.published() + aio.published()
+        b.sent()
+            + a.sent()
+            + bc.sent()
+            + ac.sent()
+            + bio.link.counts.published
+            + aio.link.counts.published
     };
     let before = published(
         &base_bus,

@@ -15,6 +15,7 @@
 mod common;
 
 use common::{FakeArmCards, FakeBaseCard, malformed_frames};
+use operative::OperativeLayer as _;
 use operative::{IceoryxArmIo, IceoryxBaseIo, Olara, Olmra};
 use rt_core::can::CanBus;
 use rt_core::can::sim::SimCanBus;
@@ -268,10 +269,10 @@ impl IoxBase {
     }
 
     fn step(&mut self) {
-        let n0 = self.bus.sent() + self.io.published();
+        let n0 = self.bus.sent() + self.io.link.counts.published;
         let m = Meter::start();
         self.olmra.step(self.now, &mut self.bus, &mut self.io);
-        let n = self.bus.sent() + self.io.published() - n0;
+        let n = self.bus.sent() + self.io.link.counts.published - n0;
         self.meter.record(m, n);
         self.card.process(self.now);
         self.now += self.period;
@@ -340,10 +341,10 @@ impl IoxArm {
     }
 
     fn step(&mut self) {
-        let n0 = self.bus.sent() + self.io.published();
+        let n0 = self.bus.sent() + self.io.link.counts.published;
         let m = Meter::start();
         self.olara.step(self.now, &mut self.bus, &mut self.io);
-        let n = self.bus.sent() + self.io.published() - n0;
+        let n = self.bus.sent() + self.io.link.counts.published - n0;
         self.meter.record(m, n);
         self.cards.process(self.now);
         self.now += self.period;
@@ -595,10 +596,9 @@ fn the_rt_thread_never_reaches_the_system_heap_with_iceoryx2_io() {
     eprintln!(
         "realtime windows (layers, fake cards, peer publishes): {w1:?} {c1:?}, then {w2:?} \
          {c2:?}; publish errors: base {}, arm {}",
-        base.io.publish_errors(),
-        arm.io.publish_errors()
+        base.io.link.counts.errors, arm.io.link.counts.errors
     );
-    let (base_errors, arm_errors) = (base.io.publish_errors(), arm.io.publish_errors());
+    let (base_errors, arm_errors) = (base.io.link.counts.errors, arm.io.link.counts.errors);
     let (base_meter, arm_meter) = (
         std::mem::take(&mut base.meter),
         std::mem::take(&mut arm.meter),

@@ -40,7 +40,7 @@ fn a_renewed_base_target_ends_with_one_done_report() {
         }
     }
     rig.steps(40); // renewals still arrive after the end: ignored
-    let r = one_report(rig.io.reports.take(), 11);
+    let r = one_report(rig.io.reports().take(), 11);
     assert_eq!(
         (r.outcome, r.detail),
         (outcome::DONE, detail::NONE),
@@ -92,7 +92,7 @@ fn a_base_target_whose_requester_dies_stops_within_the_lease() {
         "stopped {} ms after the last renewal",
         (at - last_renewal) / MS
     );
-    let r = one_report(rig.io.reports.take(), 12);
+    let r = one_report(rig.io.reports().take(), 12);
     assert_eq!(
         (r.outcome, r.detail),
         (outcome::ABORTED, detail::LEASE_EXPIRED)
@@ -124,7 +124,7 @@ fn base_deadline_rejection_and_supersession_each_report_once() {
     let s = *rig.io.state();
     assert_eq!(s.mode, mode::STOPPED);
     assert_eq!((s.cmd_right, s.cmd_left), (0.0, 0.0));
-    let r = one_report(rig.io.reports.take(), 21);
+    let r = one_report(rig.io.reports().take(), 21);
     assert_eq!((r.outcome, r.detail), (outcome::TIMEOUT, detail::DEADLINE));
     // A refused request reports REJECTED once, however often it is sent.
     for _ in 0..3 {
@@ -132,7 +132,7 @@ fn base_deadline_rejection_and_supersession_each_report_once() {
         rig.send(bad);
         rig.steps(2);
     }
-    let r = one_report(rig.io.reports.take(), 22);
+    let r = one_report(rig.io.reports().take(), 22);
     assert_eq!(
         (r.outcome, r.detail),
         (outcome::REJECTED, detail::NOT_FINITE)
@@ -147,7 +147,7 @@ fn base_deadline_rejection_and_supersession_each_report_once() {
     let stop = rig.command(base_cmd::STOP);
     rig.send(stop);
     rig.steps(5);
-    let reports = rig.io.reports.take();
+    let reports = rig.io.reports().take();
     let r = one_report(reports.clone(), 23);
     assert_eq!(
         (r.outcome, r.detail),
@@ -178,10 +178,10 @@ fn an_arm_target_reports_done_with_the_joints_and_holds_when_its_lease_expires()
         }
     }
     rig.steps(50);
-    let r = one_report(rig.io.reports.take(), 31);
+    let r = one_report(rig.io.reports().take(), 31);
     assert_eq!(r.outcome, outcome::DONE, "{r:?}");
     assert_eq!(r.result, rig.io.state().q);
-    assert!(r.error < operative::olara::REACHED_TOLERANCE);
+    assert!(r.error < rt_core::requests::ARM_REACHED_TOLERANCE);
 
     // A long move whose requester dies half-way: the arm decelerates and holds.
     let t = arm_target(&mut rig, [-0.8, 0.6, 1.5, 0.8, -0.5, -1.0], 32);
@@ -198,7 +198,7 @@ fn an_arm_target_reports_done_with_the_joints_and_holds_when_its_lease_expires()
         (0..ARM_JOINTS).any(|k| (s.q[k] - s.q_target[k]).abs() > 0.1),
         "stopped short of the stale target: {s:?}"
     );
-    let r = one_report(rig.io.reports.take(), 32);
+    let r = one_report(rig.io.reports().take(), 32);
     assert_eq!(
         (r.outcome, r.detail),
         (outcome::ABORTED, detail::LEASE_EXPIRED)
@@ -214,7 +214,7 @@ fn an_arm_target_outside_the_limits_is_rejected_with_a_report() {
     let t = arm_target(&mut rig, q, 41);
     rig.send(t);
     rig.steps(10);
-    let r = one_report(rig.io.reports.take(), 41);
+    let r = one_report(rig.io.reports().take(), 41);
     assert_eq!(
         (r.outcome, r.detail),
         (outcome::REJECTED, detail::OUT_OF_RANGE)
@@ -224,7 +224,7 @@ fn an_arm_target_outside_the_limits_is_rejected_with_a_report() {
     rig.send(g);
     rig.steps(5);
     assert!(
-        rig.io.reports.take().is_empty(),
+        rig.io.reports().take().is_empty(),
         "commands without an id report nothing"
     );
 }

@@ -119,7 +119,7 @@ fn short_run(
     tag: &str,
     secs: f64,
 ) -> (
-    run::Outcome,
+    run::RunSummary,
     Vec<rt_core::can::trace::TraceRecord>,
     u64,
     u64,

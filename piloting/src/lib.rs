@@ -5,12 +5,12 @@
 //! service, the logic of the `kin` tool.
 //! [`perception`] is PLMRA's Sensors Processing: obstacle points and a local occupancy grid.
 //! [`placement`] is PLMRA's base placement: a New Position from which the arm reaches a target.
-//! [`plmra`] and [`plara`] are the two agents, serving their requests over [`link`];
+//! [`plmra`] and [`plara`] are the two agents, serving their requests with the request
+//! protocol of `rt_core::requests`;
 //! [`run`] is the `piloting` process that hosts one or both.
 #![warn(missing_docs)]
 
 pub mod kin;
-pub mod link;
 pub mod perception;
 pub mod placement;
 pub mod plara;

@@ -1,9 +1,11 @@
-//! PLMRA's Sensors Processing (paper §6.3): the sonar belt, the laser scan and the
-//! odometry pose OLMRA publishes, turned into the obstacle points OLMRA sees (R_B and R_A)
-//! and a local occupancy grid in the absolute frame R_A, looked up in R_A or in R_B.
+//! PLMRA's Sensors Processing (paper §6.3): the sonar belt and the odometry pose that
+//! OLMRA publishes, and the laser scan (published by the laser's driver on `base/laser`:
+//! the sim plant in simulation; OLMRA and PLMRA both subscribe to it), turned into the
+//! obstacle points OLMRA sees (R_B and R_A) and a local occupancy grid in the absolute
+//! frame R_A, looked up in R_A or in R_B.
 //!
-//! - Obstacle points: [`Perception::points_base`] applies OLMRA's rules
-//!   ([`sonar_points`], [`LaserMemory`]): one point per sonar echo on the sensor's axis
+//! - Obstacle points: [`Perception::points_base`] applies OLMRA's rules, the same code
+//!   from `rt_core::sensing` ([`sonar_points`], [`LaserMemory`]): one point per sonar echo on the sensor's axis
 //!   (the front sector left to a fresh laser), every laser beam in range, the newest scan
 //!   carried with the odometry pose and dropped when stale. The sonar points are taken at
 //!   the pose of their ring and carried to the pose asked for.
@@ -17,11 +19,10 @@
 //!   [`HIT`], a crossing beam subtracts [`MISS`], within ±[`COUNT_MAX`]. One reading
 //!   decides an unknown cell; a settled cell needs several contrary readings to change.
 
-use operative::navigation::{ObstacleSet, outline_distance};
-use operative::sensing::{LaserMemory, NO_ECHO_MARGIN, sonar_points};
 use rt_core::config::{BaseGeometry, KnowledgeBase, LaserConfig, SonarConfig};
 use rt_core::frames::{LaserScan, SONAR_COUNT, SonarRing};
 use rt_core::odometry::Pose2;
+use rt_core::sensing::{LaserMemory, NO_ECHO_MARGIN, ObstacleSet, outline_distance, sonar_points};
 
 /// Cells along each side of the occupancy grid (10 m at [`OCCUPANCY_CELL`]).
 pub const OCCUPANCY_CELLS: usize = 200;

@@ -21,10 +21,6 @@
 //! [`SETTLE_TIME_NS`] passed (detail INACCURATE if still farther). The result is O_E in the
 //! request's frame and the error its distance from the target.
 
-use crate::link::{
-    Client, IdSource, LeasedTarget, PEER_TIMEOUT_NS, REPORT_GRACE_NS, Server, check_request,
-    report_for, report_from,
-};
 use iceoryx2::node::Node;
 use nalgebra::{Matrix4, Vector3, Vector4};
 use rt_core::config::KnowledgeBase;
@@ -36,6 +32,10 @@ use rt_core::frames::{
 use rt_core::kinematics::ik::IkError;
 use rt_core::kinematics::{Ulm, frame_in_absolute, manipulator_transform, position, rigid_inverse};
 use rt_core::odometry::Pose2;
+use rt_core::requests::{
+    Client, IdSource, Lease, PEER_TIMEOUT_NS, REPORT_GRACE_NS, Server, check_request, report_for,
+    report_from,
+};
 use rt_core::services::{
     self, ArmCommandTopic, ArmReportTopic, ArmStateTopic, BaseStateTopic, Ipc, PlaraReportTopic,
     PlaraRequestTopic, PlaraStatusTopic, PlmraReportTopic, PlmraRequestTopic, PlmraStatusTopic,
@@ -65,7 +65,7 @@ pub const GRIPPER_RESEND_NS: u64 = 200_000_000;
 enum Phase {
     /// The arm moves to a joint target; `settle_since` once OLARA reported DONE.
     Arm {
-        target: LeasedTarget<ArmCommand>,
+        target: Lease<ArmCommand>,
         settle_since: Option<u64>,
     },
     /// PLMRA places the base (request `id`).
@@ -402,7 +402,7 @@ impl Plara {
                     ..ArmCommand::default()
                 };
                 job.phase = Phase::Arm {
-                    target: LeasedTarget::new(cmd, op_id),
+                    target: Lease::new(cmd),
                     settle_since: None,
                 };
                 self.job = Some(job);
@@ -488,7 +488,7 @@ impl Plara {
             } => {
                 if settle_since.is_none() {
                     target.renew(now, sender, &mut self.seq, &self.arm_cmd);
-                    match report_from(&self.arm_report, sender, target.op_id) {
+                    match report_from(&self.arm_report, sender, target.request_id()) {
                         Some(op) if op.outcome == outcome::DONE => *settle_since = Some(now),
                         Some(op) => return self.end(now, &job, op.outcome, op.detail),
                         None if overdue => {
@@ -501,7 +501,7 @@ impl Plara {
                 if let Some(since) = *settle_since {
                     let (_, error) = self.result(&job);
                     let tolerance = match job.goal {
-                        Goal::Joints(_) => operative::olara::REACHED_TOLERANCE,
+                        Goal::Joints(_) => rt_core::requests::ARM_REACHED_TOLERANCE,
                         _ => POSITION_TOLERANCE,
                     };
                     if error <= tolerance {

@@ -17,10 +17,6 @@
 //! request ends ABORTED with PEER_MISSING; when PLMRA itself dies, the renewals stop and
 //! OLMRA stops within its lease.
 
-use crate::link::{
-    IdSource, LeasedTarget, PEER_TIMEOUT_NS, REPORT_GRACE_NS, Server, check_request, report_for,
-    report_from,
-};
 use crate::perception::Perception;
 use crate::placement::{
     PlacementError, PlacementParams, place_base, point_in_manipulator_frame, reachable_with_margin,
@@ -35,6 +31,10 @@ use rt_core::frames::{
 };
 use rt_core::kinematics::{Ulm, base_transform, frame_in_absolute, rigid_inverse};
 use rt_core::odometry::Pose2;
+use rt_core::requests::{
+    IdSource, Lease, PEER_TIMEOUT_NS, REPORT_GRACE_NS, Server, check_request, report_for,
+    report_from,
+};
 use rt_core::services::{
     self, ArmStateTopic, BaseCommandTopic, BaseReportTopic, BaseStateTopic, Ipc, LaserTopic,
     PlmraReportTopic, PlmraRequestTopic, PlmraStatusTopic, Pub, ServiceError, SonarTopic, Sub,
@@ -44,7 +44,7 @@ use rt_core::services::{
 struct Job {
     req: Request,
     accepted_ns: u64,
-    drive: LeasedTarget<BaseCommand>,
+    drive: Lease<BaseCommand>,
     goal: Pose2,
 }
 
@@ -285,7 +285,7 @@ impl Plmra {
         self.job = Some(Job {
             req,
             accepted_ns: now,
-            drive: LeasedTarget::new(cmd, op_id),
+            drive: Lease::new(cmd),
             goal,
         });
     }
@@ -329,7 +329,7 @@ impl Plmra {
         };
         let sender = self.sender();
         job.drive.renew(now, sender, &mut self.seq, &self.base_cmd);
-        let ended = match report_from(&self.base_report, sender, job.drive.op_id) {
+        let ended = match report_from(&self.base_report, sender, job.drive.request_id()) {
             Some(op) => Some((op.outcome, op.detail)),
             None if !self.base_present(now) => Some((outcome::ABORTED, detail::PEER_MISSING)),
             None if now > job.req.deadline_ns.saturating_add(REPORT_GRACE_NS) => {

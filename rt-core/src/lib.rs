@@ -1,7 +1,7 @@
 //! rt-core: what every RobuTER/ULM process shares, and nothing that pulls in a network stack.
 //!
 //! Frame types and service names (iceoryx2), the periodic RT cycle and its timing
-//! statistics, the CAN map and bus abstraction, robot models (odometry), and the knowledge
+//! statistics, the CAN map and bus abstraction, robot models (odometry, kinematics, the base outline and its sensors), and the knowledge
 //! base (one TOML file per robot, validated and converted to SI on load).
 #![warn(missing_docs)]
 
@@ -11,6 +11,8 @@ pub mod cycle;
 pub mod frames;
 pub mod kinematics;
 pub mod odometry;
+pub mod requests;
 pub mod rt_alloc;
+pub mod sensing;
 pub mod services;
 pub mod stats;

@@ -30,6 +30,21 @@ pub fn wrap_angle(a: f64) -> f64 {
     r
 }
 
+/// A value per driven wheel, named (the one wheel order of the project: the CAN map's
+/// `BASE_ENC` and `BASE_CMD`, the state frames and the odometry all name right and left).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Wheels<T> {
+    /// The right wheel.
+    pub right: T,
+    /// The left wheel.
+    pub left: T,
+}
+
+/// An encoder increment too large to be motion (a card that restarted its counters, a
+/// corrupted frame): it was not integrated, only taken as the new reference.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EncoderJump;
+
 /// Integrates wheel encoder counts into a pose (equations 4 to 7).
 #[derive(Debug, Clone)]
 pub struct Odometry {
@@ -61,19 +76,34 @@ impl Odometry {
     }
 
     /// One step from absolute encoder counts (wrap-around handled). The first call only
-    /// sets the reference. Returns the elementary advances (ΔD_L, ΔD_R) in metres.
-    pub fn update_ticks(&mut self, ticks_left: i32, ticks_right: i32) -> (f64, f64) {
+    /// sets the reference. Returns the elementary advances of the wheels in metres.
+    pub fn update_ticks(&mut self, ticks: Wheels<i32>) -> Wheels<f64> {
+        self.update_ticks_checked(ticks, f64::INFINITY)
+            .unwrap_or_default()
+    }
+
+    /// [`update_ticks`](Self::update_ticks), refusing an advance of more than
+    /// `max_advance` (m) on either wheel: such an increment is not integrated, the counts
+    /// only become the new reference ([`EncoderJump`]).
+    pub fn update_ticks_checked(
+        &mut self,
+        ticks: Wheels<i32>,
+        max_advance: f64,
+    ) -> Result<Wheels<f64>, EncoderJump> {
         let (dl, dr) = match self.last_ticks {
             None => (0, 0),
-            Some((l, r)) => (ticks_left.wrapping_sub(l), ticks_right.wrapping_sub(r)),
+            Some((l, r)) => (ticks.left.wrapping_sub(l), ticks.right.wrapping_sub(r)),
         };
-        self.last_ticks = Some((ticks_left, ticks_right));
-        let advances = (
-            f64::from(dl) * self.metres_per_tick,
-            f64::from(dr) * self.metres_per_tick,
-        );
-        self.step(advances.0, advances.1);
-        advances
+        self.last_ticks = Some((ticks.left, ticks.right));
+        let advances = Wheels {
+            right: f64::from(dr) * self.metres_per_tick,
+            left: f64::from(dl) * self.metres_per_tick,
+        };
+        if advances.right.abs() > max_advance || advances.left.abs() > max_advance {
+            return Err(EncoderJump);
+        }
+        self.step(advances.left, advances.right);
+        Ok(advances)
     }
 
     /// One step from the elementary advances of the left and right wheels (m).
@@ -112,13 +142,16 @@ mod tests {
     #[test]
     fn straight_line_from_ticks() {
         let (mut o, g) = odo();
-        o.update_ticks(1000, -5000);
+        o.update_ticks(Wheels {
+            left: 1000,
+            right: -5000,
+        });
         let n = ticks_for(&g, 0.01);
         let (mut l, mut r) = (1000i32, -5000i32);
         for _ in 0..100 {
             l += n;
             r += n;
-            o.update_ticks(l, r);
+            o.update_ticks(Wheels { left: l, right: r });
         }
         let p = o.pose();
         let expect = 100.0 * f64::from(n) * g.metres_per_tick();
@@ -131,12 +164,15 @@ mod tests {
     #[test]
     fn rotation_in_place_from_ticks() {
         let (mut o, g) = odo();
-        o.update_ticks(0, 0);
+        o.update_ticks(Wheels::default());
         // Each step: right wheel forward, left backward by the same count.
         let n = 50;
         let steps = 200;
         for k in 1..=steps {
-            o.update_ticks(-n * k, n * k);
+            o.update_ticks(Wheels {
+                left: -n * k,
+                right: n * k,
+            });
         }
         let p = o.pose();
         let d = f64::from(n) * g.metres_per_tick();
@@ -188,9 +224,43 @@ mod tests {
     #[test]
     fn encoder_wraparound() {
         let (mut o, _) = odo();
-        o.update_ticks(i32::MAX - 5, i32::MAX - 5);
-        let (dl, dr) = o.update_ticks(i32::MIN + 4, i32::MIN + 4);
-        assert!(dl > 0.0 && (dl - dr).abs() < 1e-15);
+        o.update_ticks(Wheels {
+            left: i32::MAX - 5,
+            right: i32::MAX - 5,
+        });
+        let d = o.update_ticks(Wheels {
+            left: i32::MIN + 4,
+            right: i32::MIN + 4,
+        });
+        assert!(d.left > 0.0 && (d.left - d.right).abs() < 1e-15);
+    }
+
+    #[test]
+    fn a_jump_is_not_integrated_and_becomes_the_reference() {
+        let (mut o, g) = odo();
+        o.update_ticks(Wheels::default());
+        let big = ticks_for(&g, 1.0);
+        assert_eq!(
+            o.update_ticks_checked(
+                Wheels {
+                    left: big,
+                    right: 0
+                },
+                0.5
+            ),
+            Err(EncoderJump)
+        );
+        assert_eq!(o.pose(), Pose2::default(), "nothing integrated");
+        let d = o
+            .update_ticks_checked(
+                Wheels {
+                    left: big + 10,
+                    right: 10,
+                },
+                0.5,
+            )
+            .expect("a small step from the new reference");
+        assert!((d.left - d.right).abs() < 1e-12 && d.left > 0.0);
     }
 
     #[test]

@@ -71,16 +71,16 @@ fn buses_do_not_allocate() {
     no_alloc("loopback", || {
         for _ in 0..100 {
             a.send(&f).unwrap();
-            assert_eq!(b.try_recv().unwrap(), Some(f));
-            assert_eq!(b.try_recv().unwrap(), None);
+            assert_eq!(b.try_recv_frame().unwrap(), Some(f));
+            assert_eq!(b.try_recv_frame().unwrap(), None);
         }
     });
     let (mut a, mut b) = socketcan::unix_datagram_pair().unwrap();
     no_alloc("socketcan", || {
         for _ in 0..100 {
             a.send(&f).unwrap();
-            assert_eq!(b.try_recv().unwrap(), Some(f));
-            assert_eq!(b.try_recv().unwrap(), None);
+            assert_eq!(b.try_recv_frame().unwrap(), Some(f));
+            assert_eq!(b.try_recv_frame().unwrap(), None);
         }
     });
 }
@@ -95,7 +95,7 @@ fn recording_and_replay_do_not_allocate() {
         for _ in 0..100 {
             a.send(&f).unwrap();
             b.send(&f).unwrap();
-            assert_eq!(a.try_recv().unwrap(), Some(f));
+            assert_eq!(a.try_recv_frame().unwrap(), Some(f));
             let _ = b.try_recv().unwrap();
         }
     });
@@ -109,7 +109,7 @@ fn recording_and_replay_do_not_allocate() {
     no_alloc("trace bus", || {
         for i in 0..50 {
             replay.advance_to(1000 + i);
-            assert_eq!(replay.try_recv().unwrap(), Some(f));
+            assert_eq!(replay.try_recv_frame().unwrap(), Some(f));
             replay.send(&f).unwrap();
         }
     });

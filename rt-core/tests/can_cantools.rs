@@ -1,6 +1,7 @@
 //! Cross-check with Python `cantools`: a candump log written by our `TraceWriter` decodes
-//! with `config/robuter.dbc` to the same physical values as our codec. Skipped (with a
-//! note) when cantools is not installed (`pip install cantools`).
+//! with `config/robuter.dbc` to the same physical values as our codec. When cantools is not
+//! installed (`pip install cantools`) the test skips with a note, unless
+//! `ROBUTER_REQUIRE_CANTOOLS` is set (`.ci/run` sets it): then it fails.
 
 use rt_core::can::CanFrame;
 use rt_core::can::map::{MESSAGES, decode_signal, encode_raw};
@@ -8,20 +9,45 @@ use rt_core::can::trace::{Direction, TraceRecord, TraceWriter};
 use std::io::Write;
 use std::process::{Command, Stdio};
 
-fn cantools_available() -> bool {
-    Command::new("python3")
+/// Set to anything but empty or `0`: a missing cantools fails the test instead of skipping
+/// it (CI, where `.ci/run` installed it and a skip would hide that the check never ran).
+const REQUIRE: &str = "ROBUTER_REQUIRE_CANTOOLS";
+
+fn cantools_required() -> bool {
+    std::env::var_os(REQUIRE).is_some_and(|v| !v.is_empty() && v != "0")
+}
+
+/// `Ok` when `python3 -c "import cantools"` succeeds, else why not.
+fn cantools_available() -> Result<(), String> {
+    let out = Command::new("python3")
         .args(["-c", "import cantools"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .status()
-        .is_ok_and(|s| s.success())
+        .stdin(Stdio::null())
+        .output()
+        .map_err(|e| format!("cannot run python3: {e}"))?;
+    if out.status.success() {
+        Ok(())
+    } else {
+        Err(format!(
+            "python3 -c 'import cantools' failed ({}): {}",
+            out.status,
+            String::from_utf8_lossy(&out.stderr)
+                .lines()
+                .last()
+                .unwrap_or("")
+                .trim()
+        ))
+    }
 }
 
 #[test]
 fn cantools_decodes_our_log_to_the_same_values() {
-    if !cantools_available() {
+    if let Err(why) = cantools_available() {
+        assert!(
+            !cantools_required(),
+            "{REQUIRE} is set, so the cantools cross-check must run, but {why}"
+        );
         println!(
-            "note: python3 cantools not installed; cross-check skipped (pip install cantools)"
+            "note: {why}; cross-check skipped (pip install cantools, or set {REQUIRE}=1 to fail instead)"
         );
         return;
     }

@@ -36,15 +36,15 @@ fn loopback_hub_broadcasts_to_every_other_endpoint() {
     let (mut a, mut b, mut c) = (hub.endpoint(), hub.endpoint(), hub.endpoint());
     let f = CanFrame::new(0x42, &[1]).unwrap();
     a.send(&f).unwrap();
-    assert_eq!(b.try_recv(), Ok(Some(f)));
-    assert_eq!(c.try_recv(), Ok(Some(f)));
-    assert_eq!(a.try_recv(), Ok(None));
+    assert_eq!(b.try_recv_frame(), Ok(Some(f)));
+    assert_eq!(c.try_recv_frame(), Ok(Some(f)));
+    assert_eq!(a.try_recv_frame(), Ok(None));
     // A full receiver refuses the send for everyone: deterministic lockstep.
     for _ in 0..8 {
         a.send(&f).unwrap();
     }
     assert_eq!(b.pending(), 8);
-    assert_eq!(c.try_recv(), Ok(Some(f)));
+    assert_eq!(c.try_recv_frame(), Ok(Some(f)));
     assert_eq!(a.send(&f), Err(CanBusError::TxFull));
     assert_eq!((b.pending(), c.pending()), (8, 7));
 }
@@ -121,11 +121,11 @@ fn iceoryx2_sim_bus_third_node_sniffs_everything() {
     let fb = CanFrame::new(0x190, &[9; 8]).unwrap();
     a.send(&fa).unwrap();
     b.send(&fb).unwrap();
-    assert_eq!(b.try_recv(), Ok(Some(fa)));
-    assert_eq!(a.try_recv(), Ok(Some(fb)));
-    assert_eq!(sniffer.try_recv(), Ok(Some(fa)));
-    assert_eq!(sniffer.try_recv(), Ok(Some(fb)));
-    assert_eq!(sniffer.try_recv(), Ok(None));
+    assert_eq!(b.try_recv_frame(), Ok(Some(fa)));
+    assert_eq!(a.try_recv_frame(), Ok(Some(fb)));
+    assert_eq!(sniffer.try_recv_frame(), Ok(Some(fa)));
+    assert_eq!(sniffer.try_recv_frame(), Ok(Some(fb)));
+    assert_eq!(sniffer.try_recv_frame(), Ok(None));
 }
 
 /// One end of a bus made of candump text: `send` writes a line with [`TraceWriter`], the
@@ -168,7 +168,7 @@ impl CanBus for TextEnd {
         }
     }
 
-    fn try_recv(&mut self) -> Result<Option<CanFrame>, CanBusError> {
+    fn try_recv(&mut self) -> Result<Option<rt_core::can::RxFrame>, CanBusError> {
         let inp = self.inp.borrow();
         let rest = &inp[self.pos..];
         let Some(nl) = rest.iter().position(|&c| c == b'\n') else {
@@ -176,7 +176,10 @@ impl CanBus for TextEnd {
         };
         self.pos += nl + 1;
         match parse_line(&rest[..nl]) {
-            Ok(Some(r)) => Ok(Some(r.frame)),
+            Ok(Some(r)) => Ok(Some(rt_core::can::RxFrame {
+                frame: r.frame,
+                stamp_ns: r.t_us * 1000,
+            })),
             _ => Err(CanBusError::Malformed),
         }
     }

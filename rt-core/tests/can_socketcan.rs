@@ -33,17 +33,17 @@ fn kernel_layout_both_ways_and_error_frames_skipped() {
         .unwrap();
     theirs.send(&raw(0x4000_0000 | 0x123, 4, [0; 8])).unwrap();
     assert_eq!(
-        bus.try_recv(),
+        bus.try_recv_frame(),
         Ok(Some(
             CanFrame::new_extended(0x1ABC_DEF0, &[0xAA, 0xBB]).unwrap()
         ))
     );
     assert_eq!(bus.error_frames(), 1);
     assert_eq!(
-        bus.try_recv(),
+        bus.try_recv_frame(),
         Ok(Some(CanFrame::new_remote(0x123, false, 4).unwrap()))
     );
-    assert_eq!(bus.try_recv(), Ok(None));
+    assert_eq!(bus.try_recv_frame(), Ok(None));
 
     // Us → kernel: the same layout.
     bus.send(&CanFrame::new(0x7FF, &[1, 2, 3]).unwrap())

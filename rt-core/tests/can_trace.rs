@@ -317,17 +317,17 @@ fn trace_bus_replays_on_a_virtual_clock() {
     let mut bus = TraceBus::new(log.clone(), &Feed::SentBy(vec!["BASE"]), 8);
     assert_eq!(bus.remaining(), 2);
     assert_eq!(bus.start_us(), 1_100);
-    assert_eq!(bus.try_recv(), Ok(None));
+    assert_eq!(bus.try_recv_frame(), Ok(None));
     bus.advance_to(1_099);
-    assert_eq!(bus.try_recv(), Ok(None));
+    assert_eq!(bus.try_recv_frame(), Ok(None));
     bus.advance_to(1_100);
-    assert_eq!(bus.try_recv(), Ok(Some(enc(1))));
-    assert_eq!(bus.try_recv(), Ok(None));
+    assert_eq!(bus.try_recv_frame(), Ok(Some(enc(1))));
+    assert_eq!(bus.try_recv_frame(), Ok(None));
     bus.send(&cmd).unwrap();
     bus.advance_by(10_000);
-    assert_eq!(bus.try_recv(), Ok(Some(enc(2))));
+    assert_eq!(bus.try_recv_frame(), Ok(Some(enc(2))));
     assert!(bus.is_finished());
-    assert_eq!(bus.try_recv(), Err(CanBusError::Disconnected));
+    assert_eq!(bus.try_recv_frame(), Err(CanBusError::Disconnected));
     bus.advance_to(5); // never backwards
     assert_eq!(bus.now_us(), 11_100);
     assert_eq!(bus.sent(), &[rec(1_100, cmd, Some(Direction::Tx))]);

@@ -2,15 +2,17 @@
 //! (MPC555 cards, physics, sonar, laser).
 //!
 //! - `sim-plant run`: real time, on the iceoryx2 simulated CAN bus.
-//! - `sim-plant lockstep`: plant and both operative layers in one thread, as fast as possible.
-//! - `sim-plant replay plant|controller`: candump trace in, candump trace out.
+//! - `sim-plant replay`: a candump trace's commands drive the cards; their frames come out.
+//!
+//! (Plant and controllers together in one thread, `lockstep` and controller replay, are
+//! the `harness` command's.)
 
-use crate::lockstep::{self, Demo, Lockstep, LockstepOptions};
 use crate::realtime::{self, RunConfig};
-use crate::replay::{self, ControllerReplay, Role, Target};
+use crate::replay;
 use crate::{PlantOptions, World};
-use anyhow::{Context, Result, bail};
-use clap::{Parser, Subcommand, ValueEnum};
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use rt_core::can::replay::{read_trace, write_trace};
 use rt_core::config::KnowledgeBase;
 use std::ffi::OsString;
 use std::path::PathBuf;
@@ -55,34 +57,9 @@ enum Command {
         #[arg(long)]
         no_rt: bool,
     },
-    /// Run plant, OLMRA and OLARA in lockstep (a demo; no wall clock, no iceoryx2).
-    Lockstep {
-        #[command(flatten)]
-        common: Common,
-        /// Base target `x_m,y_m,theta_deg` (default: the world's demo target).
-        #[arg(long, allow_hyphen_values = true)]
-        target: Option<String>,
-        /// Arm target `q1,..,q6` in degrees.
-        #[arg(long, allow_hyphen_values = true)]
-        arm: Option<String>,
-        /// Longest simulated time (s).
-        #[arg(long, default_value_t = 120.0)]
-        duration_s: f64,
-        /// Write the bus traffic as a candump log.
-        #[arg(long)]
-        record: Option<PathBuf>,
-    },
-    /// Replay a candump trace.
+    /// Replay a candump trace: its BASE_CMD / ARM_A_CMD / ARM_B_CMD drive the simulated
+    /// cards; their frames go out.
     Replay {
-        #[command(subcommand)]
-        direction: Direction,
-    },
-}
-
-#[derive(Subcommand)]
-enum Direction {
-    /// The trace's BASE_CMD / ARM_A_CMD / ARM_B_CMD drive the simulated cards; their frames go out.
-    Plant {
         #[command(flatten)]
         common: Common,
         /// Input candump log.
@@ -95,42 +72,11 @@ enum Direction {
         #[arg(long, default_value_t = 0)]
         tail_ms: u64,
     },
-    /// The trace's card frames drive an operative layer; the commands it sends go out.
-    Controller {
-        /// Which layer: base (OLMRA) or arm (OLARA).
-        #[arg(long, value_enum)]
-        role: RoleArg,
-        /// Input candump log.
-        #[arg(long)]
-        trace: PathBuf,
-        /// Output candump log (the layer's commands).
-        #[arg(long)]
-        out: PathBuf,
-        /// Target: base `x_m,y_m,theta_deg`; arm `q1,..,q6` in degrees, `open` or `close`.
-        #[arg(long, allow_hyphen_values = true)]
-        target: Option<String>,
-        /// When the target is given (ms after the trace's start).
-        #[arg(long, default_value_t = 100)]
-        target_at_ms: u64,
-        /// Request id of the target command.
-        #[arg(long, default_value_t = 1)]
-        request_id: u64,
-        /// Knowledge-base file (default: the embedded one).
-        #[arg(long)]
-        config: Option<PathBuf>,
-        /// World whose start pose the base's odometry starts from.
-        #[arg(long, default_value = "open_floor")]
-        world: String,
-    },
 }
 
-#[derive(Clone, Copy, ValueEnum)]
-enum RoleArg {
-    Base,
-    Arm,
-}
-
-fn load(config: Option<&PathBuf>, world: &str) -> Result<(KnowledgeBase, World)> {
+/// Loads the knowledge base (the embedded one without `config`) and the world `world`,
+/// and checks the world's start pose against the base.
+pub fn load(config: Option<&PathBuf>, world: &str) -> Result<(KnowledgeBase, World)> {
     let kb = KnowledgeBase::load_or_embedded(config.map(PathBuf::as_path))?;
     let world = World::resolve(world)?;
     world.check_start(&kb.base)?;
@@ -151,24 +97,14 @@ pub fn main_with_args(args: Vec<OsString>) -> Result<()> {
             robot,
             no_rt,
         } => run(common, robot, no_rt),
-        Command::Lockstep {
-            common,
-            target,
-            arm,
-            duration_s,
-            record,
-        } => lockstep(common, target, arm, duration_s, record),
         Command::Replay {
-            direction:
-                Direction::Plant {
-                    common,
-                    trace,
-                    out,
-                    tail_ms,
-                },
+            common,
+            trace,
+            out,
+            tail_ms,
         } => {
             let (kb, world) = load(common.config.as_ref(), &common.world)?;
-            let records = replay::read_trace(&trace)?;
+            let records = read_trace(&trace)?;
             let cards = replay::replay_plant(
                 &kb,
                 &world,
@@ -177,50 +113,11 @@ pub fn main_with_args(args: Vec<OsString>) -> Result<()> {
                 &records,
                 tail_ms * 1_000_000,
             )?;
-            replay::write_trace(&out, &cards)?;
+            write_trace(&out, &cards)?;
             eprintln!(
                 "{} frames in, {} card frames out to {}",
                 records.len(),
                 cards.len(),
-                out.display()
-            );
-            Ok(())
-        }
-        Command::Replay {
-            direction:
-                Direction::Controller {
-                    role,
-                    trace,
-                    out,
-                    target,
-                    target_at_ms,
-                    request_id,
-                    config,
-                    world,
-                },
-        } => {
-            let (kb, world) = load(config.as_ref(), &world)?;
-            let role = match role {
-                RoleArg::Base => Role::Base,
-                RoleArg::Arm => Role::Arm,
-            };
-            let target = target
-                .map(|t| Target::parse(role, &t))
-                .transpose()
-                .map_err(anyhow::Error::msg)?;
-            let records = replay::read_trace(&trace)?;
-            let opts = ControllerReplay {
-                role,
-                target,
-                target_at_ns: target_at_ms * 1_000_000,
-                request_id,
-            };
-            let sent = replay::replay_controller(&kb, world.start, opts, &records)?;
-            replay::write_trace(&out, &sent)?;
-            eprintln!(
-                "{} frames in, {} commands out to {}",
-                records.len(),
-                sent.len(),
                 out.display()
             );
             Ok(())
@@ -253,71 +150,5 @@ fn run(common: Common, robot: Option<String>, no_rt: bool) -> Result<()> {
         overruns = report.overruns,
         "sim-plant stopped"
     );
-    Ok(())
-}
-
-fn lockstep(
-    common: Common,
-    target: Option<String>,
-    arm: Option<String>,
-    duration_s: f64,
-    record: Option<PathBuf>,
-) -> Result<()> {
-    let (kb, world) = load(common.config.as_ref(), &common.world)?;
-    let target = match target {
-        Some(t) => match Target::parse(Role::Base, &t).map_err(anyhow::Error::msg)? {
-            Target::Base(p) => Some(p),
-            _ => unreachable!("a base target parses to a pose"),
-        },
-        None => world.target,
-    };
-    let arm = match arm {
-        Some(a) => match Target::parse(Role::Arm, &a).map_err(anyhow::Error::msg)? {
-            Target::Arm(q) => Some(q),
-            _ => bail!("--arm takes six joint angles in degrees"),
-        },
-        None => None,
-    };
-    if !(duration_s.is_finite() && duration_s > 0.0) {
-        bail!("--duration-s must be > 0");
-    }
-    let opts = LockstepOptions {
-        record: record.is_some(),
-        ..LockstepOptions::default()
-    };
-    let mut ls = Lockstep::with_options(&kb, &world, common.seed, opts);
-    let demo = Demo {
-        base: target,
-        arm,
-        start_ns: 100_000_000,
-        duration_ns: (duration_s * 1e9) as u64,
-    };
-    let reached = lockstep::run_demo(&mut ls, &demo, |ls| {
-        let (t, s) = (ls.plant().truth(), ls.base_state());
-        println!(
-            "t={:7.3} s  truth ({:6.3}, {:6.3}, {:7.2}°)  odometry ({:6.3}, {:6.3})  clearance {:.3} m  contacts {}  flags {:#x}",
-            ls.time_ns() as f64 * 1e-9,
-            t.base_pose[0],
-            t.base_pose[1],
-            t.base_pose[2].to_degrees(),
-            s.x,
-            s.y,
-            t.clearance,
-            t.contacts,
-            s.flags
-        );
-    });
-    println!(
-        "{}",
-        if reached {
-            "target reached"
-        } else {
-            "time is up"
-        }
-    );
-    if let Some(path) = record {
-        replay::write_trace(&path, ls.trace())?;
-        println!("{} frames recorded to {}", ls.trace().len(), path.display());
-    }
     Ok(())
 }

@@ -6,9 +6,13 @@
 //! - [`plant`]: [`Plant`], the whole plant stepped on a virtual clock over any
 //!   [`CanBus`](rt_core::can::CanBus): deterministic for a seed, for lockstep and replay.
 //! - [`base`], [`arm`], [`sensors`], [`cards`], [`geometry`], [`rng`]: its parts.
-//! - [`lockstep`]: plant and both operative layers in one thread over an in-memory bus.
-//! - [`replay`]: candump traces in, candump traces out, byte-identical run after run.
+//! - [`replay`]: a candump trace's commands into the cards, their frames out,
+//!   byte-identical run after run.
 //! - [`realtime`]: the `sim-plant run` loop on the iceoryx2 sim bus.
+//!
+//! The plant speaks CAN only: it depends on `rt-core` and on no controller (the crate's
+//! dependencies are held to that by `tests/tests/architecture.rs`). Plant and controllers
+//! together in one thread are the `harness` crate's.
 #![warn(missing_docs)]
 #![deny(unsafe_op_in_unsafe_fn)]
 
@@ -17,7 +21,6 @@ pub mod base;
 pub mod cards;
 pub mod cli;
 pub mod geometry;
-pub mod lockstep;
 pub mod plant;
 pub mod realtime;
 pub mod replay;

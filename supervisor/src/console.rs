@@ -6,13 +6,15 @@
 //! stop, reset and the gripper.
 
 use anyhow::{Context, Result, bail};
-use piloting::link::report_from;
 use rt_core::cycle::now_ns;
 use rt_core::frames::{
     AgentStatus, ArmCommand, ArmState, BaseCommand, BaseState, Header, PlantTruth, Report, Request,
-    agent, arm_cmd, base_cmd, detail, mode, outcome, status,
+    agent, arm_cmd, base_cmd, status,
 };
 use rt_core::odometry::Pose2;
+use rt_core::requests::{
+    Detail, Lease, LeasedCommand, Mode, Outcome, REPORT_GRACE_NS, TARGET_RENEW_NS, report_from,
+};
 use rt_core::services::{
     self, ArmCommandTopic, ArmReportTopic, ArmStateTopic, ArmStatusTopic, BaseCommandTopic,
     BaseReportTopic, BaseStateTopic, BaseStatusTopic, Ipc, PlantTruthTopic, PlaraReportTopic,
@@ -21,9 +23,10 @@ use rt_core::services::{
 };
 use std::time::{Duration, Instant};
 
-/// How a followed request ended (the whole report is in [`Console::last_report`]).
+/// How a request the console followed ended (the whole report is in
+/// [`Console::last_report`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Outcome {
+pub enum Followed {
     /// The layer reports the target reached (outcome DONE).
     Reached,
     /// The layer ended it before the target: refused, stopped, blocked, aborted.
@@ -33,10 +36,10 @@ pub enum Outcome {
 }
 
 /// The console renews a running target this often.
-pub const RENEW_PERIOD: Duration = Duration::from_nanos(rt_core::frames::TARGET_RENEW_NS);
+pub const RENEW_PERIOD: Duration = Duration::from_nanos(TARGET_RENEW_NS);
 
 /// After the deadline, the console waits this long for the layer's TIMEOUT report.
-pub const REPORT_GRACE: Duration = Duration::from_nanos(piloting::link::REPORT_GRACE_NS);
+pub const REPORT_GRACE: Duration = Duration::from_nanos(REPORT_GRACE_NS);
 
 /// A piloting agent the console sends requests to.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -229,23 +232,20 @@ impl Console {
         target: Pose2,
         timeout: Duration,
         progress: impl FnMut(&BaseState),
-    ) -> Result<Outcome> {
+    ) -> Result<Followed> {
         self.wait_for_state(true, Duration::from_secs(5))?;
         self.follow(
             timeout,
             |c| c.last_base,
             |c| &c.base_report,
-            |c, request_id, deadline_ns| {
-                let cmd = BaseCommand {
-                    header: c.header(),
-                    kind: base_cmd::TARGET,
-                    target: [target.x, target.y, target.theta],
-                    request_id,
-                    deadline_ns,
-                    ..Default::default()
-                };
-                services::publish(&c.base_cmd, cmd).context("publishing a base command")
+            |request_id, deadline_ns| BaseCommand {
+                kind: base_cmd::TARGET,
+                target: [target.x, target.y, target.theta],
+                request_id,
+                deadline_ns,
+                ..Default::default()
             },
+            |c| &c.base_cmd,
             progress,
         )
     }
@@ -257,24 +257,21 @@ impl Console {
         v_max: [f64; 6],
         timeout: Duration,
         progress: impl FnMut(&ArmState),
-    ) -> Result<Outcome> {
+    ) -> Result<Followed> {
         self.wait_for_state(false, Duration::from_secs(5))?;
         self.follow(
             timeout,
             |c| c.last_arm,
             |c| &c.arm_report,
-            |c, request_id, deadline_ns| {
-                let cmd = ArmCommand {
-                    header: c.header(),
-                    kind: arm_cmd::TARGET,
-                    q,
-                    v_max,
-                    request_id,
-                    deadline_ns,
-                    ..Default::default()
-                };
-                services::publish(&c.arm_cmd, cmd).context("publishing an arm command")
+            |request_id, deadline_ns| ArmCommand {
+                kind: arm_cmd::TARGET,
+                q,
+                v_max,
+                request_id,
+                deadline_ns,
+                ..Default::default()
             },
+            |c| &c.arm_cmd,
             progress,
         )
     }
@@ -349,22 +346,27 @@ impl Console {
         }
     }
 
-    /// Sends a target with a fresh request id and `timeout` as its deadline, renews it
-    /// every [`RENEW_PERIOD`] (its lease), and follows the layer's state until the layer's
-    /// report with that id ends it.
-    fn follow<S: Copy>(
+    /// Sends a target with a fresh request id and `timeout` as its deadline, held as a
+    /// [`Lease`] (renewed every [`RENEW_PERIOD`]), and follows the layer's state until the
+    /// layer's report with that id ends it.
+    #[allow(clippy::too_many_arguments)]
+    fn follow<S: Copy, C>(
         &mut self,
         timeout: Duration,
         state: impl Fn(&Self) -> Option<S>,
         reports: impl Fn(&Self) -> &Sub<Report>,
-        mut send: impl FnMut(&mut Self, u64, u64) -> Result<()>,
+        command: impl FnOnce(u64, u64) -> C,
+        publisher: impl Fn(&Self) -> &Pub<C>,
         mut progress: impl FnMut(&S),
-    ) -> Result<Outcome> {
+    ) -> Result<Followed>
+    where
+        C: LeasedCommand + core::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static,
+    {
         let request_id = self.request_id();
         let deadline_ns = now_ns().saturating_add(timeout.as_nanos() as u64);
+        let mut lease = Lease::new(command(request_id, deadline_ns));
         let start = Instant::now();
         let mut last_print = Instant::now();
-        let mut last_send: Option<Instant> = None;
         self.last_report = None;
         loop {
             self.poll();
@@ -373,69 +375,35 @@ impl Console {
                 self.poll();
                 progress(&state(self).unwrap_or(st));
                 self.last_report = Some(r);
-                return Ok(match r.outcome {
-                    outcome::DONE => Outcome::Reached,
-                    outcome::TIMEOUT => Outcome::Timeout,
-                    _ => Outcome::Stopped,
+                return Ok(match Outcome::try_from(r.outcome) {
+                    Ok(Outcome::Done) => Followed::Reached,
+                    Ok(Outcome::Timeout) => Followed::Timeout,
+                    _ => Followed::Stopped,
                 });
             }
-            if last_send.is_none_or(|t| t.elapsed() >= RENEW_PERIOD) {
-                send(self, request_id, deadline_ns)?;
-                last_send = Some(Instant::now());
-            }
+            let mut seq = self.seq;
+            lease.renew(now_ns(), agent::CONSOLE, &mut seq, publisher(self));
+            self.seq = seq;
             if last_print.elapsed() > Duration::from_millis(500) {
                 progress(&st);
                 last_print = Instant::now();
             }
             if start.elapsed() > timeout + REPORT_GRACE {
-                return Ok(Outcome::Timeout);
+                return Ok(Followed::Timeout);
             }
             std::thread::sleep(Duration::from_millis(5));
         }
     }
 }
 
-/// Names of the outcomes of a report, as the console prints them.
+/// The name of an outcome code of a report, as the console prints it.
 pub fn outcome_name(o: u32) -> &'static str {
-    match o {
-        outcome::DONE => "done",
-        outcome::UNREACHABLE => "unreachable",
-        outcome::LIMIT => "limit",
-        outcome::OBSTACLE => "obstacle",
-        outcome::TIMEOUT => "timeout",
-        outcome::REJECTED => "rejected",
-        outcome::ABORTED => "aborted",
-        _ => "?",
-    }
+    Outcome::try_from(o).map_or("?", Outcome::name)
 }
 
-/// Names of the detail codes of a report.
+/// The name of a detail code of a report.
 pub fn detail_name(d: u32) -> &'static str {
-    match d {
-        detail::NONE => "-",
-        detail::UNKNOWN_KIND => "unknown kind",
-        detail::NOT_FINITE => "not finite",
-        detail::OUT_OF_RANGE => "out of range",
-        detail::STALE => "stale or past its deadline",
-        detail::ESTOP_LATCHED => "emergency stop latched",
-        detail::CARD_NOT_READY => "card silent or faulted",
-        detail::NO_PROFILE => "no motion profile",
-        detail::LEASE_EXPIRED => "lease expired",
-        detail::SUPERSEDED => "superseded",
-        detail::STOPPED => "stopped",
-        detail::CANCELLED => "cancelled",
-        detail::DEADLINE => "deadline passed",
-        detail::PEER_MISSING => "a peer agent is not running",
-        detail::OUT_OF_REACH => "out of reach",
-        detail::HEIGHT => "at a height no base position reaches",
-        detail::NO_FREE_PLACEMENT => "every base position that reaches it is blocked",
-        detail::BLOCKED => "no free way",
-        detail::BASE_FAILED => "the base move failed",
-        detail::REPEATED => "repeated sequence number",
-        detail::INACCURATE => "reached, but outside the tolerance",
-        detail::NOT_RIGID => "the pose is not a rigid transform",
-        _ => "?",
-    }
+    Detail::try_from(d).map_or("?", Detail::name)
 }
 
 /// One line about a report.
@@ -455,14 +423,7 @@ pub fn report_line(r: &Report) -> String {
 
 /// Names of the modes, as the console prints them.
 pub fn mode_name(m: u32) -> &'static str {
-    match m {
-        mode::IDLE => "idle",
-        mode::DIRECT => "direct",
-        mode::TARGET => "target",
-        mode::STOPPED => "stopped",
-        mode::ESTOP => "ESTOP",
-        _ => "?",
-    }
+    Mode::try_from(m).map_or("?", Mode::name)
 }
 
 /// Names of the set status bits, comma-separated.

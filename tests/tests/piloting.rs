@@ -186,7 +186,7 @@ fn a_point_outside_the_workspace_moves_the_base_first_then_the_arm() {
         wait_for::<BaseStateTopic>(&base_sub, Duration::from_secs(20), |_| true).unwrap();
         let arm0: ArmState =
             wait_for::<ArmStateTopic>(&arm_sub, Duration::from_secs(20), |_| true).unwrap();
-        let p = supervisor::launcher::demo_point(world.start);
+        let p = robot::launcher::demo_point(world.start);
         let m_start = rt_core::kinematics::manipulator_transform(&kb.base, &kb.arm, world.start);
         let p_m =
             rt_core::kinematics::rigid_inverse(&m_start) * Vector4::new(p[0], p[1], p[2], 1.0);

@@ -16,7 +16,7 @@ use rt_core::services::{
 use sim_plant::World;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
-use supervisor::console::{Console, Outcome};
+use supervisor::console::{Console, Followed};
 use system_tests::{Proc, SIGINT, SIGKILL, node, unique_robot, wait_for};
 
 /// The `robot` binary (launcher and every role), built for the tests.
@@ -82,7 +82,7 @@ fn base_reaches_the_target_in_every_shipped_world_without_contact() {
                 eprintln!("[{name}] {}", supervisor::console::base_line(s))
             })
             .unwrap();
-        assert_eq!(out, Outcome::Reached, "{name}: {:?}", console.last_base);
+        assert_eq!(out, Followed::Reached, "{name}: {:?}", console.last_base);
         let st = console.last_base.unwrap();
         let odo_err = (st.x - target.x).hypot(st.y - target.y);
         let odo_th = wrap_angle(st.theta - target.theta).abs();
@@ -149,7 +149,7 @@ fn base_goes_around_the_corridor_box() {
             }
         })
         .unwrap();
-    assert_eq!(out, Outcome::Reached);
+    assert_eq!(out, Followed::Reached);
     assert!(
         max_dev > 0.2,
         "the base never left the straight line ({max_dev} m): it cannot have gone around the box"
@@ -495,7 +495,7 @@ fn an_operative_layer_killed_with_sigkill_restarts_and_runs() {
     let out = console
         .drive(target, Duration::from_secs(60), |_| {})
         .unwrap();
-    assert_eq!(out, Outcome::Reached);
+    assert_eq!(out, Followed::Reached);
 
     // The arm layer too, and the plant.
     let arm_sub = services::subscriber::<ArmStateTopic>(&n, &robot).unwrap();
@@ -548,7 +548,7 @@ fn a_recorded_trace_replays_byte_identically_in_both_directions() {
             console
                 .drive(target, Duration::from_secs(60), |_| {})
                 .unwrap(),
-            Outcome::Reached
+            Followed::Reached
         );
         base.signal(SIGINT);
         assert_eq!(base.wait_exit(Duration::from_secs(5)), Some(0));

@@ -1,10 +1,11 @@
 //! The iceoryx2 sides of the ping-pong: the project's own services (`rt_core::services`:
 //! node, topic names and queue settings, typed ports) and bare iceoryx2 (its API with
-//! default settings). Both loan a sample, write the frame in place, send, and read the
-//! answer in place; the event-driven variants add an event service of the same name
-//! (notify after send) and wait in a `WaitSet`.
+//! default settings). Both loan a sample, write the whole frame in place (every pixel of an
+//! image), send, and read the answer in place (every pixel, checked); the event-driven
+//! variants add an event service of the same name (notify after send) and wait in a
+//! `WaitSet`.
 
-use super::frames::{CameraTopic, PingFrame};
+use super::frames::{CameraTopic, PingFrame, PixelCheck, WorkMeter};
 use super::{Case, Link, LinkError, Payload, Transport, Wait};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -117,7 +118,7 @@ where
         Wait::Busy => {
             let mut link = IoxLink {
                 publisher,
-                subscriber,
+                inbox: Inbox::new(subscriber),
                 events: None,
             };
             Ok(f(&mut link))
@@ -148,7 +149,7 @@ where
                 .map_err(|e| svc_err("waitset attach", e))?;
             let mut link = IoxLink {
                 publisher,
-                subscriber,
+                inbox: Inbox::new(subscriber),
                 events: Some(Events {
                     notifier,
                     listener: &listener,
@@ -168,20 +169,38 @@ struct Events<'a> {
 
 struct IoxLink<'a, F: PingFrame> {
     publisher: Pub<F>,
-    subscriber: Sub<F>,
+    inbox: Inbox<F>,
     events: Option<Events<'a>>,
 }
 
-impl<F: PingFrame> IoxLink<'_, F> {
+/// The receiving half of a link: the subscriber, the pixel check and the meter.
+struct Inbox<F: PingFrame> {
+    subscriber: Sub<F>,
+    check: PixelCheck,
+    meter: WorkMeter,
+}
+
+impl<F: PingFrame> Inbox<F> {
+    fn new(subscriber: Sub<F>) -> Self {
+        Self {
+            subscriber,
+            check: PixelCheck::new(),
+            meter: WorkMeter::default(),
+        }
+    }
+
     /// The sequence number of the first waiting frame with seq ≥ `min` (older ones are
-    /// dropped), read in place; `None` when the queue is empty.
+    /// dropped), read and checked in place; `None` when the queue is empty.
     #[inline]
-    fn poll(&self, min: u64) -> Result<Option<u64>, LinkError> {
+    fn poll(&mut self, min: u64) -> Result<Option<u64>, LinkError> {
         loop {
             match self.subscriber.receive() {
                 Ok(Some(sample)) => {
-                    let seq = sample.payload().seq();
+                    let frame = sample.payload();
+                    let seq = frame.seq();
                     if seq >= min {
+                        let (own, peer) = frame.check(&self.check)?;
+                        self.meter.checked(own, peer);
                         return Ok(Some(seq));
                     }
                 }
@@ -195,10 +214,11 @@ impl<F: PingFrame> IoxLink<'_, F> {
 impl<F: PingFrame> Link for IoxLink<'_, F> {
     fn send(&mut self, seq: u64) -> Result<(), LinkError> {
         let mut sample = self.publisher.loan_uninit().map_err(|_| LinkError::Loan)?;
-        F::write(sample.payload_mut(), seq);
-        // SAFETY: `F::write` initialised every field it defines; the bytes it leaves (the
-        // camera frame's pixels) are shared memory of the data segment, which the kernel
-        // zero-filled and earlier samples wrote, so they hold valid `u8`s.
+        let meter = &mut self.inbox.meter;
+        let ns = F::write(sample.payload_mut(), seq, meter.to_report());
+        meter.painted(ns);
+        // SAFETY: `F::write` initialised the whole frame (every field, every pixel; the
+        // frames have no padding).
         let sample = unsafe { sample.assume_init() };
         sample.send().map_err(|_| LinkError::Send)?;
         if let Some(ev) = &self.events {
@@ -207,13 +227,18 @@ impl<F: PingFrame> Link for IoxLink<'_, F> {
         Ok(())
     }
 
+    fn take_work_ns(&mut self) -> u64 {
+        self.inbox.meter.take()
+    }
+
     fn recv(&mut self, min: u64, timeout_ns: u64) -> Result<u64, LinkError> {
         let deadline = now_ns() + timeout_ns;
+        let inbox = &mut self.inbox;
         match &self.events {
             None => {
                 let mut spins = 0u32;
                 loop {
-                    if let Some(seq) = self.poll(min)? {
+                    if let Some(seq) = inbox.poll(min)? {
                         return Ok(seq);
                     }
                     spins = spins.wrapping_add(1);
@@ -223,7 +248,7 @@ impl<F: PingFrame> Link for IoxLink<'_, F> {
                 }
             }
             Some(ev) => loop {
-                if let Some(seq) = self.poll(min)? {
+                if let Some(seq) = inbox.poll(min)? {
                     return Ok(seq);
                 }
                 let now = now_ns();

@@ -5,10 +5,15 @@
 //! and a 640×480 8-bit camera frame loaned in place), bare iceoryx2 with the same payloads
 //! (the transport's own floor), and TCP loopback with `TCP_NODELAY` (the paper's sockets);
 //! each busy-polling and event-driven (an iceoryx2 event service and `WaitSet`; a blocking
-//! socket for TCP).
+//! socket for TCP). A camera frame is worked on as a camera and a consumer would: the
+//! sender writes every pixel (in place in the loaned sample, into the send buffer for
+//! TCP), the receiver reads and checks every pixel before it answers; both time that
+//! pixel work, so the report can say what share of the round trip it was. Beside them,
+//! [`memcpy`] times the plain copy of the 307,200 pixel bytes.
 
 pub mod frames;
 pub mod iox;
+pub mod memcpy;
 pub mod run;
 pub mod tcp;
 
@@ -53,15 +58,24 @@ pub enum LinkError {
     /// A socket call failed (errno).
     #[error("socket error (errno {0})")]
     Io(i32),
+    /// A camera frame's pixels are not the pattern of its sequence number.
+    #[error("a frame's pixels do not match its sequence number")]
+    Corrupt,
 }
 
 /// One side of a ping-pong: sends a frame carrying a sequence number, waits for one.
 pub trait Link {
     /// Sends a frame carrying `seq`.
     fn send(&mut self, seq: u64) -> Result<(), LinkError>;
-    /// Waits until a frame with a sequence number ≥ `min` arrives (older ones are skipped)
-    /// and returns its sequence number; [`LinkError::Timeout`] after `timeout_ns`.
+    /// Waits until a frame with a sequence number ≥ `min` arrives (older ones are skipped),
+    /// reads and checks it (every pixel of an image, [`LinkError::Corrupt`] when they are
+    /// wrong) and returns its sequence number; [`LinkError::Timeout`] after `timeout_ns`.
     fn recv(&mut self, min: u64, timeout_ns: u64) -> Result<u64, LinkError>;
+    /// Pixel work (ns) since the last call: this side's painting and checking, and what
+    /// the peer reported in the frames received (see [`frames::WorkMeter`]).
+    fn take_work_ns(&mut self) -> u64 {
+        0
+    }
     /// Whether frames sent before the peer listens may be lost, so that the ping side
     /// must repeat its first frame until answered (pub-sub: yes; a connected stream: no).
     fn needs_handshake(&self) -> bool {
@@ -205,44 +219,88 @@ pub struct CaseResult {
     pub case: Case,
     /// One-way latencies (half round trips), ns.
     pub one_way: HistogramSnapshot,
+    /// Totals of the measured round trips (all rounds).
+    pub totals: PingStats,
+}
+
+/// Totals of the measured round trips of a case.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct PingStats {
+    /// Round trips measured.
+    pub round_trips: u64,
+    /// Their summed duration (ns).
+    pub measured_ns: u64,
+    /// Pixel work of both sides within them (ns): painting and checking the images.
+    pub pixel_ns: u64,
+}
+
+impl PingStats {
+    /// Adds another round's totals.
+    pub fn add(&mut self, o: &PingStats) {
+        self.round_trips += o.round_trips;
+        self.measured_ns += o.measured_ns;
+        self.pixel_ns += o.pixel_ns;
+    }
+
+    /// The share of the measured time that was pixel work (0..1), `None` without any.
+    pub fn pixel_share(&self) -> Option<f64> {
+        (self.pixel_ns > 0 && self.measured_ns > 0)
+            .then(|| self.pixel_ns as f64 / self.measured_ns as f64)
+    }
+
+    /// Mean pixel work per one-way trip (ns), `None` without any.
+    pub fn pixel_ns_per_one_way(&self) -> Option<f64> {
+        (self.pixel_ns > 0 && self.round_trips > 0)
+            .then(|| self.pixel_ns as f64 / (2 * self.round_trips) as f64)
+    }
+}
+
+/// One round trip carrying `seq`: its duration (ns).
+#[inline]
+fn round_trip<L: Link + ?Sized>(link: &mut L, seq: u64) -> Result<u64, LinkError> {
+    let t0 = now_ns();
+    link.send(seq)?;
+    link.recv(seq, REPLY_TIMEOUT_NS)?;
+    Ok(now_ns() - t0)
 }
 
 /// The ping side's measurement loop: handshake, warm-up (at most a fifth of the time
 /// budget), then `budget.iterations` round trips (at most `budget.max_ns`) recorded into
-/// `hist` as half round trips; finally tells the pong side to stop.
+/// `hist` as half round trips; finally tells the pong side to stop. Returns the totals of
+/// the measured round trips.
 pub fn ping<L: Link + ?Sized>(
     link: &mut L,
     budget: &Budget,
     hist: &AtomicHistogram,
-) -> Result<(), LinkError> {
+) -> Result<PingStats, LinkError> {
     if link.needs_handshake() {
         handshake(link)?;
     }
     let mut seq = 0u64;
-    let mut round_trip = |seq: u64| -> Result<u64, LinkError> {
-        let t0 = now_ns();
-        link.send(seq)?;
-        link.recv(seq, REPLY_TIMEOUT_NS)?;
-        Ok(now_ns() - t0)
-    };
     let start = now_ns();
     for _ in 0..budget.warmup {
         seq += 1;
-        round_trip(seq)?;
+        round_trip(link, seq)?;
         if now_ns() - start > budget.max_ns / 5 {
             break;
         }
     }
+    link.take_work_ns();
+    let mut stats = PingStats::default();
     let start = now_ns();
     for _ in 0..budget.iterations {
         seq += 1;
-        hist.record(round_trip(seq)? / 2);
+        let rtt = round_trip(link, seq)?;
+        hist.record(rtt / 2);
+        stats.round_trips += 1;
+        stats.measured_ns += rtt;
+        stats.pixel_ns += link.take_work_ns();
         if now_ns() - start > budget.max_ns {
             break;
         }
     }
     link.send(STOP)?;
-    Ok(())
+    Ok(stats)
 }
 
 /// Sends sequence number 0 until the pong side answers it (it may not be listening yet).
@@ -286,13 +344,13 @@ fn run_tag() -> String {
 }
 
 /// Runs one case: opens this side, starts the pong child, measures into `hist`, reaps the
-/// child.
+/// child; returns the totals of the measured round trips.
 pub fn run_case(
     case: Case,
     budget: &Budget,
     cpus: Cpus,
     hist: &AtomicHistogram,
-) -> Result<(), String> {
+) -> Result<PingStats, String> {
     pin(cpus.ping);
     let tag = run_tag();
     let exe = std::env::current_exe().map_err(|e| format!("current_exe: {e}"))?;
@@ -394,7 +452,8 @@ impl Drop for ChildGuard {
     }
 }
 
-/// A pair of cases compared in the report: `num / den` at each percentile.
+/// A pair of cases compared in the report: `num / den` at each percentile. A name is a
+/// [`Case`] name or [`memcpy::MEMCPY_CAMERA`].
 #[derive(Debug, Clone)]
 pub struct Comparison {
     /// Key in the JSON (`ratios.<key>`).
@@ -480,21 +539,58 @@ pub fn comparisons() -> Vec<Comparison> {
             "TCP blocking / ours event, camera",
             "tcp_camera_blocking",
             "own_camera_event",
-            None,
+            Some((false, 3.0)),
         ),
+        c(
+            "tcp_busy_vs_own_camera_busy",
+            "TCP spin / ours busy, camera",
+            "tcp_camera_busy",
+            "own_camera_busy",
+            Some((false, 3.0)),
+        ),
+        // With every pixel written and read, a camera frame costs its memory traffic: no
+        // target against the state frame (the target is against the copy below).
         c(
             "camera_vs_state_own_busy",
             "camera / state frame, ours busy",
             "own_camera_busy",
             "own_state_busy",
-            Some((true, 2.0)),
+            None,
         ),
         c(
             "camera_vs_state_own_event",
             "camera / state frame, ours event",
             "own_camera_event",
             "own_state_event",
+            None,
+        ),
+        c(
+            "own_camera_busy_vs_memcpy",
+            "ours busy, camera / memcpy 307,200 B",
+            "own_camera_busy",
+            memcpy::MEMCPY_CAMERA,
             Some((true, 2.0)),
+        ),
+        c(
+            "own_camera_event_vs_memcpy",
+            "ours event, camera / memcpy 307,200 B",
+            "own_camera_event",
+            memcpy::MEMCPY_CAMERA,
+            None,
+        ),
+        c(
+            "bare_camera_busy_vs_memcpy",
+            "bare iceoryx2 busy, camera / memcpy",
+            "bare_camera_busy",
+            memcpy::MEMCPY_CAMERA,
+            None,
+        ),
+        c(
+            "tcp_busy_camera_vs_memcpy",
+            "TCP spin, camera / memcpy 307,200 B",
+            "tcp_camera_busy",
+            memcpy::MEMCPY_CAMERA,
+            None,
         ),
     ]
 }
@@ -544,10 +640,15 @@ mod tests {
 
     #[test]
     fn comparisons_name_real_cases() {
+        let known = |n: &str| Case::parse(n).is_some() || n == memcpy::MEMCPY_CAMERA;
         for c in comparisons() {
-            assert!(Case::parse(c.num).is_some(), "{}", c.num);
-            assert!(Case::parse(c.den).is_some(), "{}", c.den);
+            assert!(known(c.num), "{}", c.num);
+            assert!(known(c.den), "{}", c.den);
         }
+        let mut keys: Vec<_> = comparisons().iter().map(|c| c.key).collect();
+        keys.sort_unstable();
+        keys.dedup();
+        assert_eq!(keys.len(), comparisons().len());
     }
 
     #[test]

@@ -1,8 +1,12 @@
 //! The TCP side of the ping-pong: loopback, `TCP_NODELAY`, the same number of bytes as the
 //! iceoryx2 frame each way, the sequence number in the first 8. Blocking (`read_exact`,
-//! `write_all`) or busy (non-blocking socket, spin on `WouldBlock`).
+//! `write_all`) or busy (non-blocking socket, spin on `WouldBlock`). A camera message does
+//! the iceoryx2 case's pixel work: every pixel painted into the send buffer (at the
+//! offset they have in the frame, the reported pixel time in bytes 8..16), every pixel of
+//! a received message read and checked.
 
-use super::{Case, Link, LinkError, Wait};
+use super::frames::{CAMERA_PIXELS, CAMERA_PIXELS_OFFSET, PixelCheck, WorkMeter, paint};
+use super::{Case, Link, LinkError, Payload, Wait};
 use rt_core::cycle::now_ns;
 use std::io::{self, ErrorKind, Read, Write};
 use std::net::{TcpListener, TcpStream};
@@ -13,6 +17,8 @@ pub struct TcpLink {
     stream: TcpStream,
     buf: Vec<u8>,
     busy: bool,
+    /// Camera messages: the pixel check and the meter.
+    pixels: Option<(PixelCheck, WorkMeter)>,
 }
 
 fn io_err(e: &io::Error) -> LinkError {
@@ -34,10 +40,15 @@ impl TcpLink {
         } else {
             stream.set_read_timeout(Some(Duration::from_nanos(timeout_ns)))?;
         }
+        let pixels = (case.payload == Payload::Camera).then(|| {
+            assert_eq!(case.payload_bytes(), CAMERA_PIXELS_OFFSET + CAMERA_PIXELS);
+            (PixelCheck::new(), WorkMeter::default())
+        });
         Ok(Self {
             stream,
             buf: vec![0u8; case.payload_bytes()],
             busy,
+            pixels,
         })
     }
 }
@@ -70,8 +81,20 @@ impl Link for TcpLink {
         false
     }
 
+    fn take_work_ns(&mut self) -> u64 {
+        self.pixels.as_mut().map_or(0, |(_, m)| m.take())
+    }
+
     fn send(&mut self, seq: u64) -> Result<(), LinkError> {
         self.buf[..8].copy_from_slice(&seq.to_le_bytes());
+        if let Some((_, meter)) = &mut self.pixels {
+            let t0 = now_ns();
+            paint(&mut self.buf[CAMERA_PIXELS_OFFSET..], seq);
+            let ns = now_ns() - t0;
+            meter.painted(ns);
+            let report = meter.to_report() + ns;
+            self.buf[8..16].copy_from_slice(&report.to_le_bytes());
+        }
         if !self.busy {
             return self.stream.write_all(&self.buf).map_err(|e| io_err(&e));
         }
@@ -117,6 +140,12 @@ impl Link for TcpLink {
             seq.copy_from_slice(&self.buf[..8]);
             let seq = u64::from_le_bytes(seq);
             if seq >= min {
+                if let Some((check, meter)) = &mut self.pixels {
+                    let own = check.verify(&self.buf[CAMERA_PIXELS_OFFSET..], seq)?;
+                    let mut peer = [0u8; 8];
+                    peer.copy_from_slice(&self.buf[8..16]);
+                    meter.checked(own, u64::from_le_bytes(peer));
+                }
                 return Ok(seq);
             }
         }

@@ -13,6 +13,7 @@
 pub mod ablation;
 pub mod run;
 
+use harness::lockstep::{arm_target, base_target};
 use iceoryx2::node::Node;
 use operative::{IceoryxArmIo, IceoryxBaseIo, Olara, Olmra};
 use rt_core::can::sim::SimCanBus;
@@ -27,7 +28,6 @@ use rt_core::services::{
 };
 use rt_core::stats::{CycleStats, HistogramSnapshot, LoopStatsSnapshot};
 use sim_plant::World;
-use sim_plant::lockstep::{arm_target, base_target};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::thread::JoinHandle;

@@ -5,6 +5,7 @@
 //! sim-plant crate's job); nothing here allocates after construction.
 #![allow(dead_code)]
 
+use operative::OperativeLayer as _;
 use operative::{MemoryArmIo, MemoryBaseIo, Olara, Olmra};
 use rt_core::can::loopback::{LoopbackBus, pair};
 use rt_core::can::map::{
@@ -218,7 +219,7 @@ impl<B: CanBus> FakeArmCards<B> {
 }
 
 /// The rigs renew a running target as a live requester does.
-pub use rt_core::frames::TARGET_RENEW_NS as RENEW_NS;
+pub use rt_core::requests::TARGET_RENEW_NS as RENEW_NS;
 
 /// OLMRA with its fake card, memory io and a lockstep clock.
 pub struct BaseRig {

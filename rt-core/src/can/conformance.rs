@@ -97,7 +97,7 @@ pub fn recv_within<B: CanBus>(
 ) -> Result<Option<CanFrame>, CanBusError> {
     for _ in 0..POLL_ATTEMPTS {
         if let Some(f) = bus.try_recv()? {
-            return Ok(Some(f));
+            return Ok(Some(f.frame));
         }
         settle();
     }

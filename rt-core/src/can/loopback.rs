@@ -8,7 +8,7 @@
 //! nobody, so a lockstep run stays deterministic. Single-threaded by design
 //! (`Rc<RefCell<..>>`): no lock, no allocation in `send`/`try_recv`.
 
-use super::{CanBus, CanBusError, CanFrame};
+use super::{CanBus, CanBusError, CanFrame, RxFrame};
 use core::cell::RefCell;
 use heapless::Deque;
 use std::rc::Rc;
@@ -17,7 +17,8 @@ use std::rc::Rc;
 pub const DEFAULT_CAPACITY: usize = 64;
 
 struct Hub<const N: usize> {
-    queues: Vec<Deque<CanFrame, N>>,
+    queues: Vec<Deque<RxFrame, N>>,
+    time_ns: u64,
 }
 
 /// A broadcast bus in memory; make endpoints with [`LoopbackHub::endpoint`].
@@ -36,8 +37,16 @@ impl<const N: usize> LoopbackHub<N> {
     /// A bus without endpoints.
     pub fn new() -> Self {
         Self {
-            inner: Rc::new(RefCell::new(Hub { queues: Vec::new() })),
+            inner: Rc::new(RefCell::new(Hub {
+                queues: Vec::new(),
+                time_ns: 0,
+            })),
         }
+    }
+
+    /// Sets the bus's virtual time (ns): frames sent from now on carry it as their stamp.
+    pub fn set_time_ns(&self, t_ns: u64) {
+        self.inner.borrow_mut().time_ns = t_ns;
     }
 
     /// A new endpoint on this bus (setup time: allocates its queue).
@@ -87,16 +96,20 @@ impl<const N: usize> CanBus for LoopbackBus<N> {
         {
             return Err(CanBusError::TxFull);
         }
+        let rx = RxFrame {
+            frame: *frame,
+            stamp_ns: hub.time_ns,
+        };
         for (i, q) in hub.queues.iter_mut().enumerate() {
             if i != me {
                 // Room was checked above; single thread, so it cannot have changed.
-                let _ = q.push_back(*frame);
+                let _ = q.push_back(rx);
             }
         }
         Ok(())
     }
 
-    fn try_recv(&mut self) -> Result<Option<CanFrame>, CanBusError> {
+    fn try_recv(&mut self) -> Result<Option<RxFrame>, CanBusError> {
         let mut hub = self.hub.borrow_mut();
         Ok(hub.queues.get_mut(self.index).and_then(|q| q.pop_front()))
     }

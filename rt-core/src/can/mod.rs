@@ -114,21 +114,48 @@ pub enum CanBusError {
     Io(i32),
 }
 
+/// A received frame with its receive stamp.
+///
+/// The stamp is in the bus's own clock, and only differences between frames of one bus
+/// mean anything (a card's period, the time between two encoder frames): the sim bus gives
+/// the sending card's `CLOCK_MONOTONIC` stamp, the loopback bus its hub's virtual time,
+/// a trace the recorded time, SocketCAN the time of receipt (`CLOCK_MONOTONIC`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Hash)]
+pub struct RxFrame {
+    /// The frame.
+    pub frame: CanFrame,
+    /// When it was sent or received, in the bus's clock (ns).
+    pub stamp_ns: u64,
+}
+
+impl core::ops::Deref for RxFrame {
+    type Target = CanFrame;
+
+    fn deref(&self) -> &CanFrame {
+        &self.frame
+    }
+}
+
 /// A CAN bus endpoint: non-blocking send and receive of whole frames.
 ///
 /// Both calls must never block, allocate or take a lock: they run inside the RT cycle.
 pub trait CanBus {
     /// Queues one frame for transmission.
     fn send(&mut self, frame: &CanFrame) -> Result<(), CanBusError>;
-    /// Takes the next received frame, `Ok(None)` when none is waiting.
-    fn try_recv(&mut self) -> Result<Option<CanFrame>, CanBusError>;
+    /// Takes the next received frame with its receive stamp, `Ok(None)` when none is
+    /// waiting.
+    fn try_recv(&mut self) -> Result<Option<RxFrame>, CanBusError>;
+    /// [`try_recv`](Self::try_recv) without the stamp.
+    fn try_recv_frame(&mut self) -> Result<Option<CanFrame>, CanBusError> {
+        Ok(self.try_recv()?.map(|r| r.frame))
+    }
 }
 
 impl<B: CanBus + ?Sized> CanBus for &mut B {
     fn send(&mut self, frame: &CanFrame) -> Result<(), CanBusError> {
         (**self).send(frame)
     }
-    fn try_recv(&mut self) -> Result<Option<CanFrame>, CanBusError> {
+    fn try_recv(&mut self) -> Result<Option<RxFrame>, CanBusError> {
         (**self).try_recv()
     }
 }
@@ -137,6 +164,7 @@ pub mod conformance;
 pub mod load;
 pub mod loopback;
 pub mod map;
+pub mod replay;
 pub mod sim;
 pub mod socketcan;
 pub mod trace;

@@ -17,7 +17,7 @@
 //! header. Frames from shared memory are untrusted: one with a bad length or id is dropped
 //! and counted.
 
-use super::{CAN_MAX_DLEN, CanBus, CanBusError, CanFrame};
+use super::{CAN_MAX_DLEN, CanBus, CanBusError, CanFrame, RxFrame};
 use crate::cycle::now_ns;
 use crate::frames::{Header, SimCanFrame};
 use crate::services::{self, Ipc, Pub, ServiceError, SimCanTopic, Sub};
@@ -91,7 +91,7 @@ impl CanBus for SimCanBus {
         }
     }
 
-    fn try_recv(&mut self) -> Result<Option<CanFrame>, CanBusError> {
+    fn try_recv(&mut self) -> Result<Option<RxFrame>, CanBusError> {
         loop {
             let sample = match self.subscriber.receive() {
                 Ok(Some(s)) => s,
@@ -111,7 +111,10 @@ impl CanBus for SimCanBus {
                 self.dropped_malformed += 1;
                 continue;
             }
-            return Ok(Some(frame));
+            return Ok(Some(RxFrame {
+                frame,
+                stamp_ns: raw.header.stamp_ns,
+            }));
         }
     }
 }

@@ -6,7 +6,7 @@
 //! (tests, CI). Error frames the controller reports are counted and skipped, never handed
 //! to the caller as data.
 
-use super::{CAN_MAX_DLEN, CanBus, CanBusError, CanFrame};
+use super::{CAN_MAX_DLEN, CanBus, CanBusError, CanFrame, RxFrame};
 use ::socketcan::{CanSocket, EmbeddedFrame, ExtendedId, Id, Socket, StandardId};
 use std::io;
 use std::os::fd::OwnedFd;
@@ -126,11 +126,18 @@ impl CanBus for SocketCanBus {
         }
     }
 
-    fn try_recv(&mut self) -> Result<Option<CanFrame>, CanBusError> {
+    /// The stamp is the time of receipt (`CLOCK_MONOTONIC`): `socketcan` 4's `read_frame`
+    /// gives no kernel timestamp.
+    fn try_recv(&mut self) -> Result<Option<RxFrame>, CanBusError> {
         loop {
             match self.socket.read_frame() {
                 Ok(f) => match from_socketcan(&f) {
-                    Some(frame) => return Ok(Some(frame)),
+                    Some(frame) => {
+                        return Ok(Some(RxFrame {
+                            frame,
+                            stamp_ns: crate::cycle::now_ns(),
+                        }));
+                    }
                     None => self.error_frames += 1,
                 },
                 Err(e) if e.kind() == io::ErrorKind::WouldBlock => return Ok(None),

@@ -21,7 +21,7 @@
 //! - [`TraceBus`] replays a log as a bus on a virtual clock and collects what is sent to it.
 
 use super::map::MESSAGES;
-use super::{CAN_EFF_MAX, CAN_MAX_DLEN, CAN_SFF_MAX, CanBus, CanBusError, CanFrame};
+use super::{CAN_EFF_MAX, CAN_MAX_DLEN, CAN_SFF_MAX, CanBus, CanBusError, CanFrame, RxFrame};
 use core::fmt;
 use heapless::spsc::{Consumer, Producer, Queue};
 use std::fs::File;
@@ -762,10 +762,10 @@ impl<B: CanBus> CanBus for RecordingBus<B> {
         Ok(())
     }
 
-    fn try_recv(&mut self) -> Result<Option<CanFrame>, CanBusError> {
+    fn try_recv(&mut self) -> Result<Option<RxFrame>, CanBusError> {
         let got = self.inner.try_recv()?;
         if let Some(f) = got {
-            self.tap.push((self.clock)(), Direction::Rx, f);
+            self.tap.push((self.clock)(), Direction::Rx, f.frame);
         }
         Ok(got)
     }
@@ -899,11 +899,14 @@ impl CanBus for TraceBus {
         Ok(())
     }
 
-    fn try_recv(&mut self) -> Result<Option<CanFrame>, CanBusError> {
+    fn try_recv(&mut self) -> Result<Option<RxFrame>, CanBusError> {
         match self.feed.get(self.next) {
             Some(r) if r.t_us <= self.now_us => {
                 self.next += 1;
-                Ok(Some(r.frame))
+                Ok(Some(RxFrame {
+                    frame: r.frame,
+                    stamp_ns: r.t_us.saturating_mul(1000),
+                }))
             }
             Some(_) => Ok(None),
             None => Err(CanBusError::Disconnected),

@@ -78,7 +78,7 @@ impl Rig {
         self.plant.step(dt, &mut self.plant_bus);
         let t = self.plant.time_ns();
         while let Some(f) = self.pc.try_recv().unwrap() {
-            self.rx.push((t, f));
+            self.rx.push((t, f.frame));
         }
     }
 

@@ -1,16 +1,19 @@
-//! The sensors of the base (paper §6.1, "Reading US Sensors" and "Reading LMS Sensor"):
-//! the sonar belt assembled from its six CAN frames, the laser scan, both turned into
-//! obstacle points in R_B with the sensor poses of the knowledge base, and the proximity
-//! rule of the safety filter.
+//! The base's sensor and outline models, shared by OLMRA (its obstacle avoidance and
+//! safety filter) and PLMRA (its occupancy grid and base placement) (paper §6.1, "Reading
+//! US Sensors" and "Reading LMS Sensor"): the sonar belt assembled from its six CAN frames,
+//! the laser scan, both turned into obstacle points in R_B with the sensor poses of the
+//! knowledge base, the outline distance, and the proximity rule of the safety filter.
 //!
-//! - Sonar: a range at the belt's maximum (no echo) gives no point; a shorter one gives
-//!   three points on the arc of the sensor's cone (both edges and the axis), a range below
-//!   the minimum is taken as the minimum (an object too close to measure).
+//! - Sonar: a range at the belt's maximum (no echo, within [`NO_ECHO_MARGIN`]) gives no
+//!   point; a shorter one gives one point on the sensor's axis at the measured range (a
+//!   range below the minimum is taken as the minimum: an object too close to measure).
+//!   While the laser is fresh, the sonars of the front sector leave their echoes to it
+//!   (see [`sonar_points`]).
 //! - Laser: every beam in `[range_min, range_max)` gives a point. The points of the newest
 //!   scan are kept in R_A (with the odometry pose at receipt) and brought back into R_B with
 //!   the current pose at each cycle, so they stay where the obstacles are while the base
 //!   moves between scans. A scan older than [`LASER_STALE_PERIODS`] laser periods is
-//!   dropped ([`status::LASER_STALE`](rt_core::frames::status::LASER_STALE)).
+//!   dropped ([`status::LASER_STALE`](crate::frames::status::LASER_STALE)).
 //! - Proximity: an obstacle counts when it lies in the direction of motion of the point of
 //!   the outline nearest to it, within ±60° ([`DIRECTION_COS`]), or inside the outline. An
 //!   obstacle the outline only grazes (beside the base while it drives on with a slight
@@ -19,10 +22,10 @@
 //!   are scaled down (the curvature is kept), linearly to zero at `proximity_stop`; within
 //!   `proximity_stop` the base stops.
 
-use crate::navigation::ObstacleSet;
-use rt_core::config::{BaseGeometry, LaserConfig, SafetyLimits, SonarConfig};
-use rt_core::frames::{LASER_MAX_BEAMS, SONAR_COUNT};
-use rt_core::odometry::{Pose2, wrap_angle};
+use crate::config::{BaseGeometry, LaserConfig, SafetyLimits, SonarConfig};
+use crate::frames::{LASER_MAX_BEAMS, SONAR_COUNT};
+use crate::odometry::{Pose2, wrap_angle};
+use heapless::Vec as FixedVec;
 
 /// A laser scan is stale after this many laser periods without a newer one.
 pub const LASER_STALE_PERIODS: f64 = 3.0;
@@ -33,6 +36,94 @@ pub const DIRECTION_COS: f64 = 0.5;
 
 /// A sonar range within this distance of the belt's maximum reads as "no echo" (m).
 pub const NO_ECHO_MARGIN: f64 = 1e-3;
+
+/// Obstacle points a set holds at most: enough for a full laser scan and the sonar belt.
+pub const OBSTACLE_CAPACITY: usize = 1024;
+
+/// A fixed-capacity set of obstacle points in the base frame R_B (x forward, y left, m).
+#[derive(Debug, Clone, Default)]
+pub struct ObstacleSet {
+    points: FixedVec<[f32; 2], OBSTACLE_CAPACITY>,
+    dropped: u32,
+}
+
+impl ObstacleSet {
+    /// An empty set.
+    pub const fn new() -> Self {
+        Self {
+            points: FixedVec::new(),
+            dropped: 0,
+        }
+    }
+
+    /// Removes every point and zeroes the dropped count.
+    pub fn clear(&mut self) {
+        self.points.clear();
+        self.dropped = 0;
+    }
+
+    /// Adds a point (m, in R_B). A point that is not finite, or that finds the set full, is
+    /// dropped and counted; returns whether it was kept.
+    pub fn push(&mut self, x: f64, y: f64) -> bool {
+        if !(x.is_finite() && y.is_finite()) || self.points.push([x as f32, y as f32]).is_err() {
+            self.dropped = self.dropped.saturating_add(1);
+            return false;
+        }
+        true
+    }
+
+    /// Number of points held.
+    pub fn len(&self) -> usize {
+        self.points.len()
+    }
+
+    /// Whether the set holds no point.
+    pub fn is_empty(&self) -> bool {
+        self.points.is_empty()
+    }
+
+    /// Points dropped since the last [`clear`](Self::clear) (set full or not finite).
+    pub fn dropped(&self) -> u32 {
+        self.dropped
+    }
+
+    /// The points, `[x, y]` in R_B (m).
+    pub fn points(&self) -> &[[f32; 2]] {
+        &self.points
+    }
+
+    /// Re-expresses the points, taken in R_B at pose `from`, in R_B at pose `to` (both in
+    /// R_A, from odometry): a scan slower than the cycle stays valid between scans.
+    pub fn carry(&mut self, from: Pose2, to: Pose2) {
+        let d = wrap_angle(from.theta - to.theta);
+        let (c, s) = (d.cos(), d.sin());
+        let (ct, st) = (to.theta.cos(), to.theta.sin());
+        let (dx, dy) = (from.x - to.x, from.y - to.y);
+        let (ox, oy) = (ct * dx + st * dy, -st * dx + ct * dy);
+        for p in self.points.iter_mut() {
+            let (x, y) = (f64::from(p[0]), f64::from(p[1]));
+            *p = [(ox + c * x - s * y) as f32, (oy + s * x + c * y) as f32];
+        }
+    }
+
+    /// Distance from the rectangular outline of the base to the nearest point (m); 0 when
+    /// a point is inside the outline, +∞ when the set is empty.
+    pub fn nearest_to_outline(&self, geometry: &BaseGeometry) -> f64 {
+        self.points
+            .iter()
+            .map(|p| outline_distance(geometry, f64::from(p[0]), f64::from(p[1])))
+            .fold(f64::INFINITY, f64::min)
+    }
+}
+
+/// Distance from the outline rectangle of `geometry` (in R_B) to the point (x, y); 0 inside.
+pub fn outline_distance(geometry: &BaseGeometry, x: f64, y: f64) -> f64 {
+    let dx = (-geometry.outline_rear - x)
+        .max(x - geometry.outline_front)
+        .max(0.0);
+    let dy = (y.abs() - geometry.outline_half_width).max(0.0);
+    dx.hypot(dy)
+}
 
 /// The sonar belt as it arrives from CAN, block by block.
 #[derive(Debug, Clone)]
@@ -144,7 +235,7 @@ impl LaserMemory {
     pub fn update(
         &mut self,
         cfg: &LaserConfig,
-        scan: &rt_core::frames::LaserScan,
+        scan: &crate::frames::LaserScan,
         pose: Pose2,
         now_ns: u64,
     ) -> bool {
@@ -260,8 +351,8 @@ pub fn proximity(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rt_core::config::KnowledgeBase;
-    use rt_core::frames::LaserScan;
+    use crate::config::KnowledgeBase;
+    use crate::frames::LaserScan;
 
     #[test]
     fn belt_completes_after_six_blocks() {

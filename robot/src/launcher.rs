@@ -8,7 +8,6 @@
 //! launcher dies (`PR_SET_PDEATHSIG`), and iceoryx2 cleans up after any SIGKILLed process
 //! when the next one starts, so a restart never needs manual clean-up.
 
-use crate::console::{self, Console, Outcome, Piloting};
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use rt_core::config::KnowledgeBase;
@@ -23,6 +22,7 @@ use std::process::{Child, Command};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
+use supervisor::console::{self, Console, Followed, Piloting};
 
 /// The `robot` command line.
 #[derive(Parser, Debug)]
@@ -166,6 +166,7 @@ pub fn main_with_args(args: Vec<OsString>) -> Result<()> {
             "operative" => return operative::run::main_with_args(rest),
             "sim-plant" => return sim_plant::cli::main_with_args(rest),
             "piloting" => return piloting::run::main_with_args(rest),
+            "harness" => return harness::cli::main_with_args(rest),
             _ => {}
         }
     }
@@ -348,14 +349,14 @@ fn done(r: &Report, what: &str) -> Result<()> {
     }
 }
 
-fn report(out: Outcome, what: &str) -> Result<()> {
+fn report(out: Followed, what: &str) -> Result<()> {
     match out {
-        Outcome::Reached => {
+        Followed::Reached => {
             println!("{what}: target reached");
             Ok(())
         }
-        Outcome::Stopped => bail!("{what}: stopped before the target (see flags above)"),
-        Outcome::Timeout => bail!("{what}: timeout before the target"),
+        Followed::Stopped => bail!("{what}: stopped before the target (see flags above)"),
+        Followed::Timeout => bail!("{what}: timeout before the target"),
     }
 }
 

@@ -1,16 +1,16 @@
-//! The request side of a TARGET, shared by both operative layers: its lease, its deadline
-//! and the one [`Report`] that ends it.
+//! The server side of a leased TARGET, shared by both operative layers: its lease, its
+//! deadline and the one [`Report`] that ends it.
 //!
 //! A TARGET command carries a `request_id`. The first command with an id starts the
 //! request; the same command sent again by the same requester (same id, new `seq`) renews
 //! its lease and changes nothing else. Rules:
 //! - Lease: when no renewal came for `safety.target_lease` (counted from the renewal's
 //!   stamp, or its receipt if earlier), the layer stops and the request ends ABORTED
-//!   with [`detail::LEASE_EXPIRED`]. A requester that dies mid-request therefore leaves
+//!   with [`Detail::LeaseExpired`]. A requester that dies mid-request therefore leaves
 //!   the robot stopped, not driving on to a target nobody follows any more. Every target
 //!   is leased, with or without an id.
 //! - Deadline: a non-zero `deadline_ns` that passes before the target is reached stops
-//!   the layer; the request ends TIMEOUT with [`detail::DEADLINE`].
+//!   the layer; the request ends TIMEOUT with [`Detail::Deadline`].
 //! - Exactly one report per id: DONE when reached; ABORTED when another command replaces
 //!   it (SUPERSEDED), a STOP, ESTOP or safety rule ends it (STOPPED), or the lease
 //!   expires; TIMEOUT at the deadline; REJECTED (with the gate's reason) when its first
@@ -21,8 +21,8 @@
 //! Plain data updated in place: no allocation, no clock reads; reports wait in a fixed
 //! queue until the cycle publishes them.
 
-use crate::supervision::{Rejection, secs_to_ns};
-use rt_core::frames::{ARM_JOINTS, Header, Report, detail, outcome};
+use super::codes::{Detail, Outcome};
+use crate::frames::{ARM_JOINTS, Header, Report};
 
 /// Reports a cycle can queue before publishing them (more are dropped and counted).
 pub const REPORTS_PER_CYCLE: usize = 8;
@@ -64,28 +64,12 @@ pub struct RequestTracker {
     dropped: u64,
 }
 
-impl Rejection {
-    /// The [`detail`] code of a rejection, for the report.
-    pub fn detail(self) -> u32 {
-        match self {
-            Rejection::UnknownKind(_) => detail::UNKNOWN_KIND,
-            Rejection::NotFinite => detail::NOT_FINITE,
-            Rejection::OutOfRange => detail::OUT_OF_RANGE,
-            Rejection::Stale | Rejection::FromTheFuture => detail::STALE,
-            Rejection::Repeated => detail::REPEATED,
-            Rejection::EstopLatched => detail::ESTOP_LATCHED,
-            Rejection::CardNotReady => detail::CARD_NOT_READY,
-            Rejection::NoProfile => detail::NO_PROFILE,
-        }
-    }
-}
-
 impl RequestTracker {
     /// A tracker for the layer `sender` with the lease time (s) of the knowledge base.
     pub fn new(sender: u32, target_lease_s: f64) -> Self {
         Self {
             sender,
-            lease_ns: secs_to_ns(target_lease_s),
+            lease_ns: super::secs_to_ns(target_lease_s),
             active: None,
             ended: heapless::Deque::new(),
             reports: heapless::Deque::new(),
@@ -131,8 +115,8 @@ impl RequestTracker {
     ) {
         self.end(
             now_ns,
-            outcome::ABORTED,
-            detail::SUPERSEDED,
+            Outcome::Aborted,
+            Detail::Superseded,
             [0.0; ARM_JOINTS],
             0.0,
         );
@@ -158,9 +142,9 @@ impl RequestTracker {
         stamp_ns.min(now_ns).saturating_add(self.lease_ns)
     }
 
-    /// A TARGET command that the gate refused: a new request ends REJECTED at once (a
-    /// refused renewal leaves the running request to its lease).
-    pub fn rejected(&mut self, header: &Header, request_id: u64, kind: u32, why: Rejection) {
+    /// A TARGET command that the gate refused for `why`: a new request ends REJECTED at
+    /// once (a refused renewal leaves the running request to its lease).
+    pub fn rejected(&mut self, header: &Header, request_id: u64, kind: u32, why: Detail) {
         if request_id == 0 || self.classify(header, request_id) != Arrival::New {
             return;
         }
@@ -170,30 +154,36 @@ impl RequestTracker {
             request_id,
             requester: header.sender,
             kind,
-            outcome: outcome::REJECTED,
-            detail: why.detail(),
+            outcome: Outcome::Rejected.code(),
+            detail: why.code(),
             result: [0.0; 6],
             error: 0.0,
             elapsed: 0.0,
         });
     }
 
-    /// How the running request must end now, as (outcome, detail): its lease expired
-    /// (ABORTED, [`detail::LEASE_EXPIRED`]) or its deadline passed (TIMEOUT,
-    /// [`detail::DEADLINE`]).
-    pub fn expired(&self, now_ns: u64) -> Option<(u32, u32)> {
+    /// How the running request must end now: its lease expired (ABORTED,
+    /// [`Detail::LeaseExpired`]) or its deadline passed (TIMEOUT, [`Detail::Deadline`]).
+    pub fn expired(&self, now_ns: u64) -> Option<(Outcome, Detail)> {
         let a = self.active?;
         if now_ns > a.lease_until_ns {
-            Some((outcome::ABORTED, detail::LEASE_EXPIRED))
+            Some((Outcome::Aborted, Detail::LeaseExpired))
         } else if a.deadline_ns != 0 && now_ns > a.deadline_ns {
-            Some((outcome::TIMEOUT, detail::DEADLINE))
+            Some((Outcome::Timeout, Detail::Deadline))
         } else {
             None
         }
     }
 
     /// Ends the running request, if any, with its one report.
-    pub fn end(&mut self, now_ns: u64, outcome: u32, detail: u32, result: [f64; 6], error: f64) {
+    pub fn end(
+        &mut self,
+        now_ns: u64,
+        outcome: Outcome,
+        detail: Detail,
+        result: [f64; 6],
+        error: f64,
+    ) {
         let Some(a) = self.active.take() else {
             return;
         };
@@ -206,8 +196,8 @@ impl RequestTracker {
             request_id: a.id,
             requester: a.requester,
             kind: a.kind,
-            outcome,
-            detail,
+            outcome: outcome.code(),
+            detail: detail.code(),
             result,
             error,
             elapsed: now_ns.saturating_sub(a.started_ns) as f64 * 1e-9,
@@ -240,7 +230,8 @@ impl RequestTracker {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rt_core::frames::base_cmd;
+    use crate::requests::BaseCmdKind;
+    const TARGET: u32 = BaseCmdKind::Target.code();
 
     const MS: u64 = 1_000_000;
 
@@ -258,7 +249,7 @@ mod tests {
     fn renewal_extends_the_lease_and_expiry_ends_it_once() {
         let mut t = RequestTracker::new(4, 0.3);
         let now = 1000 * MS;
-        t.start(now, &h(2, 1, now), 7, base_cmd::TARGET, 0);
+        t.start(now, &h(2, 1, now), 7, TARGET, 0);
         assert_eq!(t.classify(&h(2, 2, now), 7), Arrival::Renewal);
         assert_eq!(
             t.classify(&h(3, 2, now), 7),
@@ -268,21 +259,24 @@ mod tests {
         assert_eq!(t.expired(now + 300 * MS), None);
         assert_eq!(
             t.expired(now + 301 * MS),
-            Some((outcome::ABORTED, detail::LEASE_EXPIRED))
+            Some((Outcome::Aborted, Detail::LeaseExpired))
         );
         t.renew(now + 200 * MS, &h(2, 2, now + 200 * MS));
         assert_eq!(t.expired(now + 490 * MS), None);
         t.end(
             now + 600 * MS,
-            outcome::ABORTED,
-            detail::LEASE_EXPIRED,
+            Outcome::Aborted,
+            Detail::LeaseExpired,
             [0.0; 6],
             0.0,
         );
-        t.end(now + 601 * MS, outcome::DONE, 0, [0.0; 6], 0.0);
+        t.end(now + 601 * MS, Outcome::Done, Detail::None, [0.0; 6], 0.0);
         let r = reports(&mut t, now + 602 * MS);
         assert_eq!(r.len(), 1, "exactly one report");
-        assert_eq!((r[0].request_id, r[0].outcome), (7, outcome::ABORTED));
+        assert_eq!(
+            (r[0].request_id, r[0].outcome),
+            (7, Outcome::Aborted.code())
+        );
         assert_eq!(r[0].header.sender, 4);
         assert!((r[0].elapsed - 0.6).abs() < 1e-9);
         assert_eq!(t.classify(&h(2, 3, now), 7), Arrival::Ended);
@@ -295,12 +289,12 @@ mod tests {
         t.start(now, &h(3, 1, now), 1, 2, now + 50 * MS);
         assert_eq!(
             t.expired(now + 51 * MS),
-            Some((outcome::TIMEOUT, detail::DEADLINE))
+            Some((Outcome::Timeout, Detail::Deadline))
         );
         t.start(now, &h(3, 2, now), 2, 2, 0);
-        t.rejected(&h(3, 3, now), 9, 2, Rejection::Stale);
-        t.rejected(&h(3, 4, now), 9, 2, Rejection::Stale);
-        t.rejected(&h(3, 5, now), 2, 2, Rejection::Stale);
+        t.rejected(&h(3, 3, now), 9, 2, Detail::Stale);
+        t.rejected(&h(3, 4, now), 9, 2, Detail::Stale);
+        t.rejected(&h(3, 5, now), 2, 2, Detail::Stale);
         let r = reports(&mut t, now);
         let got: Vec<_> = r
             .iter()
@@ -309,8 +303,8 @@ mod tests {
         assert_eq!(
             got,
             vec![
-                (1, outcome::ABORTED, detail::SUPERSEDED),
-                (9, outcome::REJECTED, detail::STALE)
+                (1, Outcome::Aborted.code(), Detail::Superseded.code()),
+                (9, Outcome::Rejected.code(), Detail::Stale.code())
             ]
         );
         assert_eq!(
@@ -329,7 +323,7 @@ mod tests {
         assert_eq!(t.classify(&h(8, 2, now), 0), Arrival::Renewal);
         assert_eq!(t.classify(&h(9, 2, now), 0), Arrival::New);
         assert!(t.expired(now + 400 * MS).is_some());
-        t.end(now, outcome::ABORTED, detail::LEASE_EXPIRED, [0.0; 6], 0.0);
+        t.end(now, Outcome::Aborted, Detail::LeaseExpired, [0.0; 6], 0.0);
         assert!(reports(&mut t, now).is_empty());
         assert!(!t.is_active());
     }

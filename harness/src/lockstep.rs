@@ -10,20 +10,23 @@
 //!
 //! With recording on, a sniffer endpoint on the bus logs every frame with its virtual
 //! time as a candump trace ([`Lockstep::trace`]), starting at [`TRACE_EPOCH_US`]: the
-//! input of `sim-plant replay`.
+//! input of `sim-plant replay` and `harness replay`.
+//!
+//! Commands are held as a [`Lease`], as a live requester holds them: a TARGET is renewed
+//! every `TARGET_RENEW_NS` until another command replaces it.
 
-use crate::plant::{Plant, PlantOptions};
-use crate::world::World;
+use operative::OperativeLayer as _;
 use operative::{MemoryArmIo, MemoryBaseIo, Olara, Olmra};
 use rt_core::can::CanBus;
 use rt_core::can::loopback::{LoopbackBus, LoopbackHub};
 use rt_core::can::trace::TraceRecord;
 use rt_core::config::KnowledgeBase;
 use rt_core::frames::{
-    ARM_JOINTS, ArmCommand, ArmState, BaseCommand, BaseState, Header, agent, arm_cmd, base_cmd,
-    status,
+    ARM_JOINTS, ArmCommand, ArmState, BaseCommand, BaseState, agent, arm_cmd, base_cmd, status,
 };
 use rt_core::odometry::Pose2;
+use rt_core::requests::Lease;
+use sim_plant::{Plant, PlantOptions, World};
 
 /// Receive-queue capacity of every endpoint of the lockstep bus (frames).
 pub const BUS_CAPACITY: usize = 256;
@@ -60,6 +63,7 @@ impl Default for LockstepOptions {
 
 /// The plant and both operative layers on one clock.
 pub struct Lockstep {
+    hub: LoopbackHub<BUS_CAPACITY>,
     plant: Plant,
     plant_bus: LoopbackBus<BUS_CAPACITY>,
     olmra: Olmra,
@@ -77,13 +81,9 @@ pub struct Lockstep {
     next_base_ns: u64,
     next_arm_ns: u64,
     seq: u64,
-    base_renew: Option<BaseCommand>,
-    arm_renew: Option<ArmCommand>,
-    next_renew_ns: u64,
+    base_lease: Option<Lease<BaseCommand>>,
+    arm_lease: Option<Lease<ArmCommand>>,
 }
-
-/// The harness renews a running target this often, as a live requester renews its lease.
-pub use rt_core::frames::TARGET_RENEW_NS as RENEW_NS;
 
 impl Lockstep {
     /// Plant, OLMRA (starting at the world's start pose) and OLARA, default options.
@@ -114,9 +114,9 @@ impl Lockstep {
             next_base_ns: 0,
             next_arm_ns: 0,
             seq: 0,
-            base_renew: None,
-            arm_renew: None,
-            next_renew_ns: 0,
+            base_lease: None,
+            arm_lease: None,
+            hub,
         }
     }
 
@@ -134,6 +134,7 @@ impl Lockstep {
     pub fn tick(&mut self) {
         self.renew();
         let now = self.now_ns();
+        self.hub.set_time_ns(now);
         if self.time_ns >= self.next_arm_ns {
             self.olara.step(now, &mut self.arm_bus, &mut self.arm_io);
             self.next_arm_ns += self.olara.period_ns();
@@ -149,6 +150,7 @@ impl Lockstep {
         }
         self.plant.step(0, &mut self.plant_bus);
         self.sniff();
+        self.hub.set_time_ns(now + self.period_ns);
         self.plant.step(self.period_ns, &mut self.plant_bus);
         self.time_ns += self.period_ns;
         self.sniff();
@@ -160,7 +162,7 @@ impl Lockstep {
         };
         let t_us = TRACE_EPOCH_US + self.time_ns / 1000;
         while let Ok(Some(frame)) = sniffer.try_recv() {
-            if let Some(rec) = TraceRecord::new(t_us, TRACE_IFACE, frame, None) {
+            if let Some(rec) = TraceRecord::new(t_us, TRACE_IFACE, frame.frame, None) {
                 self.trace.push(rec);
             }
         }
@@ -187,47 +189,44 @@ impl Lockstep {
         false
     }
 
-    fn header(&mut self) -> Header {
-        self.seq += 1;
-        Header::new(agent::HARNESS, self.seq, self.now_ns())
-    }
-
-    /// Queues a command for OLMRA (its header is filled in: harness sender, now). A TARGET
-    /// is renewed every [`RENEW_NS`] until another command replaces it or
+    /// Queues a command for OLMRA, held as a [`Lease`] (harness sender, stamped now): a
+    /// TARGET is renewed every `TARGET_RENEW_NS` until another command replaces it or
     /// [`stop_renewing`](Self::stop_renewing).
-    pub fn command_base(&mut self, mut cmd: BaseCommand) {
-        cmd.header = self.header();
-        self.base_renew = (cmd.kind == base_cmd::TARGET).then_some(cmd);
-        self.base_io.push_command(cmd);
+    pub fn command_base(&mut self, cmd: BaseCommand) {
+        self.base_lease = Some(Lease::new(cmd));
+        self.renew();
     }
 
-    /// Queues a command for OLARA (its header is filled in); a TARGET is renewed as in
+    /// Queues a command for OLARA, held as a [`Lease`] as in
     /// [`command_base`](Self::command_base).
-    pub fn command_arm(&mut self, mut cmd: ArmCommand) {
-        cmd.header = self.header();
-        self.arm_renew = (cmd.kind == arm_cmd::TARGET).then_some(cmd);
-        self.arm_io.push_command(cmd);
+    pub fn command_arm(&mut self, cmd: ArmCommand) {
+        self.arm_lease = Some(Lease::new(cmd));
+        self.renew();
     }
 
     /// Stops renewing the running targets: the harness behaves as a requester that died
     /// (the layers stop when the lease runs out).
     pub fn stop_renewing(&mut self) {
-        self.base_renew = None;
-        self.arm_renew = None;
+        self.base_lease = None;
+        self.arm_lease = None;
     }
 
+    /// Sends what the leases have due now.
     fn renew(&mut self) {
-        if self.time_ns < self.next_renew_ns {
-            return;
+        let now = self.now_ns();
+        if let Some(c) = self
+            .base_lease
+            .as_mut()
+            .and_then(|l| l.due(now, agent::HARNESS, &mut self.seq))
+        {
+            self.base_io.push_command(c);
         }
-        self.next_renew_ns = self.time_ns + RENEW_NS;
-        if let Some(cmd) = self.base_renew {
-            let header = self.header();
-            self.base_io.push_command(BaseCommand { header, ..cmd });
-        }
-        if let Some(cmd) = self.arm_renew {
-            let header = self.header();
-            self.arm_io.push_command(ArmCommand { header, ..cmd });
+        if let Some(c) = self
+            .arm_lease
+            .as_mut()
+            .and_then(|l| l.due(now, agent::HARNESS, &mut self.seq))
+        {
+            self.arm_io.push_command(c);
         }
     }
 

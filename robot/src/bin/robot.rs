@@ -4,5 +4,5 @@
 static ALLOC: rt_core::rt_alloc::RtAllocator = rt_core::rt_alloc::RtAllocator::new();
 
 fn main() -> anyhow::Result<()> {
-    supervisor::launcher::main_with_args(std::env::args_os().collect())
+    robot::launcher::main_with_args(std::env::args_os().collect())
 }

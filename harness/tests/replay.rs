@@ -1,11 +1,14 @@
 //! Replay in both directions: a trace recorded from a lockstep run, replayed twice, gives
 //! the same bytes; and replaying it reproduces what the lockstep run put on the bus.
 
+use harness::lockstep::{Lockstep, LockstepOptions};
+use harness::replay::{ControllerReplay, Target, replay_controller};
+use operative::run::Role;
+use rt_core::can::replay::{self, PC_TO_CARD};
 use rt_core::can::trace::TraceRecord;
 use rt_core::config::KnowledgeBase;
 use rt_core::odometry::Pose2;
-use sim_plant::lockstep::{Lockstep, LockstepOptions};
-use sim_plant::replay::{self, ControllerReplay, PC_TO_CARD, Role, Target};
+use sim_plant::replay::replay_plant;
 use sim_plant::{PlantOptions, World};
 use std::sync::OnceLock;
 
@@ -72,7 +75,7 @@ fn plant_replay_is_byte_identical_and_reproduces_the_cards() {
     let kb = KnowledgeBase::embedded();
     let trace = recorded();
     let run = || {
-        let out = replay::replay_plant(
+        let out = replay_plant(
             &kb,
             &World::open_floor(),
             SEED,
@@ -101,9 +104,7 @@ fn base_controller_replay_reproduces_its_commands() {
         request_id: 1,
     };
     let run = || {
-        replay::to_text(
-            &replay::replay_controller(&kb, World::open_floor().start, opts, trace).unwrap(),
-        )
+        replay::to_text(&replay_controller(&kb, World::open_floor().start, opts, trace).unwrap())
     };
     let (a, b) = (run(), run());
     assert_eq!(a, b, "two replays differ");
@@ -123,8 +124,7 @@ fn arm_controller_replay_reproduces_its_commands() {
         target_at_ns: TARGET_AT,
         request_id: 1,
     };
-    let run =
-        || replay::to_text(&replay::replay_controller(&kb, Pose2::default(), opts, trace).unwrap());
+    let run = || replay::to_text(&replay_controller(&kb, Pose2::default(), opts, trace).unwrap());
     let (a, b) = (run(), run());
     assert_eq!(a, b, "two replays differ");
     let sent = only(trace, |id| PC_TO_CARD[1..].contains(&id));
@@ -157,7 +157,7 @@ fn traces_round_trip_through_files_and_bad_lines_are_named() {
         .cloned()
         .collect();
     let kb = KnowledgeBase::embedded();
-    let e = replay::replay_plant(
+    let e = replay_plant(
         &kb,
         &World::open_floor(),
         1,

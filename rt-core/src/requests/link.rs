@@ -1,6 +1,7 @@
-//! The request plumbing both piloting agents share: the server side of a request topic
-//! (check, one report per id, status), the client side towards a peer agent, request ids,
-//! and the leased TARGET an agent keeps renewing to its operative layer.
+//! The request plumbing over iceoryx2 that every requester and server shares (the
+//! piloting agents, the console, later the Supervisory Agent): the server side of a request
+//! topic (check, one report per id, status), the client side towards a peer agent, request
+//! ids, the report filter, and the publishing of a [`Lease`].
 //!
 //! Requests and reports are correlated publish-subscribe (`<agent>/request`,
 //! `<agent>/report`): a requester publishes a [`Request`] with its own id and a deadline and
@@ -8,12 +9,12 @@
 //! (a Zenoh key per topic), which iceoryx2's request-response would not, and a requester
 //! that restarts loses nothing it still needs: the deadline bounds every wait.
 
-use iceoryx2::node::Node;
-use rt_core::frames::{
-    AgentStatus, ArmCommand, BaseCommand, Header, Report, Request, TARGET_RENEW_NS, detail,
-    frame_ref, mode, outcome, request,
+use super::lease::{Lease, LeasedCommand};
+use crate::frames::{
+    AgentStatus, Header, Report, Request, detail, frame_ref, mode, outcome, request,
 };
-use rt_core::services::{self, Ipc, Pub, ServiceError, Sub, Topic};
+use crate::services::{self, Ipc, Pub, ServiceError, Sub, Topic};
+use iceoryx2::node::Node;
 
 /// A request stamped longer ago than this at receipt is stale (ns).
 pub const REQUEST_MAX_AGE_NS: u64 = 1_000_000_000;
@@ -101,7 +102,7 @@ impl IdSource {
     /// Ids for this process.
     pub fn new() -> Self {
         let pid = u64::from(std::process::id()) & 0x3F_FFFF;
-        let t = rt_core::cycle::now_ns() & 0xFF_FFFF;
+        let t = crate::cycle::now_ns() & 0xFF_FFFF;
         Self {
             next: (pid << 40) | (t << 16) | 1,
         }
@@ -282,61 +283,12 @@ impl Client {
     }
 }
 
-/// A command that can be renewed as a leased target (a fresh header each time).
-pub trait TargetCommand:
-    Copy + core::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static
-{
-    /// Sets the command's header.
-    fn set_header(&mut self, header: Header);
-}
-
-impl TargetCommand for BaseCommand {
-    fn set_header(&mut self, header: Header) {
-        self.header = header;
-    }
-}
-
-impl TargetCommand for ArmCommand {
-    fn set_header(&mut self, header: Header) {
-        self.header = header;
-    }
-}
-
-/// A TARGET given to an operative layer, renewed every [`TARGET_RENEW_NS`] (its lease)
-/// until its report arrives. Dropping it stops the renewals: the layer then stops by
-/// itself within the lease.
-#[derive(Debug, Clone, Copy)]
-pub struct LeasedTarget<C> {
-    /// The command (its request id is the operative request id).
-    pub cmd: C,
-    /// The operative request id.
-    pub op_id: u64,
-    last_sent_ns: Option<u64>,
-}
-
-impl<C: TargetCommand> LeasedTarget<C> {
-    /// A target not sent yet.
-    pub fn new(cmd: C, op_id: u64) -> Self {
-        Self {
-            cmd,
-            op_id,
-            last_sent_ns: None,
-        }
-    }
-
-    /// Sends it when due (first call, then every [`TARGET_RENEW_NS`]).
+impl<C: LeasedCommand + core::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static> Lease<C> {
+    /// Publishes the command on `publisher` when it is due (see [`Lease::due`]).
     pub fn renew(&mut self, now_ns: u64, sender: u32, seq: &mut u64, publisher: &Pub<C>) {
-        if self
-            .last_sent_ns
-            .is_some_and(|t| now_ns.saturating_sub(t) < TARGET_RENEW_NS)
-        {
-            return;
+        if let Some(c) = self.due(now_ns, sender, seq) {
+            let _ = services::publish(publisher, c);
         }
-        *seq += 1;
-        let mut c = self.cmd;
-        c.set_header(Header::new(sender, *seq, now_ns));
-        let _ = services::publish(publisher, c);
-        self.last_sent_ns = Some(now_ns);
     }
 }
 

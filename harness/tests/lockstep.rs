@@ -1,9 +1,9 @@
 //! The plant with both operative layers in lockstep: missions complete, runs repeat.
 
+use harness::lockstep::Lockstep;
 use rt_core::config::KnowledgeBase;
 use rt_core::frames::status;
 use sim_plant::World;
-use sim_plant::lockstep::Lockstep;
 
 const MS: u64 = 1_000_000;
 const S: u64 = 1_000_000_000;

@@ -1,0 +1,471 @@
+//! Navigation of the differential-drive base to a target with obstacle avoidance (paper
+//! §6.1 "Navigation", Fig. 6): from the pose, the target (X, Y, θ) and the obstacle points
+//! around the base, compute the body velocities (v, ω) of one realtime cycle.
+//!
+//! # Method
+//!
+//! A planner of the Vector Field Histogram family (VFH, Borenstein & Koren 1991, "The vector
+//! field histogram — fast obstacle avoidance for mobile robots"; VFH+, Ulrich & Borenstein
+//! 1998, "VFH+: reliable obstacle avoidance for fast mobile robots"), made for a rectangular
+//! base that is not a point (the front is 0.70 m ahead of O_B, the rear 0.32 m behind), and
+//! guided by a navigation function so that it goes round obstacles rather than into their
+//! dead ends (as the "global dynamic window" of Brock & Khatib 1999). Four layers, from
+//! coarse to exact:
+//!
+//! 1. **Histogram grid** (VFH's certainty grid). Obstacle points are accumulated in a grid
+//!    aligned with R_A ([`GRID_CELLS`]² cells of [`GRID_CELL`]), indexed modulo its size so
+//!    that it scrolls with the base without copying. It keeps what left the sensors' view
+//!    (beside and behind the base) for [`MEMORY_TIME`], and forgets at once a remembered
+//!    point that a sensor now sees through (farther than the outline's corners).
+//! 2. **Navigation function.** A wavefront (Dijkstra) from the target over that grid gives
+//!    every cell its cost to the target, through obstacles grown by the half width of the
+//!    outline, with an extra cost within `clearance` of that. The cells along the previous
+//!    path cost less, so the side chosen round an obstacle does not flip. A target off the
+//!    grid seeds its border at the straight-line distance. A round runs in phases over
+//!    several steps ([`PLAN_BUDGET`] cells a step) and is then swapped in.
+//! 3. **Local path.** The navigation function knows a disc, not a 1.02 m × 0.68 m outline:
+//!    it would send the base askew into a 0.95 m gap. A hybrid A* (Dolgov et al. 2008) over
+//!    (x, y, θ), with 0.2 m arcs and 30° turns in place as moves, the whole outline checked
+//!    on the grid's distance field at every move and the navigation function as heuristic,
+//!    finds the way for the outline some 3 m ahead — lining up before a narrow passage —
+//!    in about 10 steps (a few hundred nodes). The base follows it (aiming 0.4 m ahead,
+//!    stopping before each turn in place); the next search starts at once, favouring the
+//!    previous path (hysteresis).
+//! 4. **Masked polar histogram** (VFH+). Every step, and whatever is followed, the exact
+//!    points near the base (seen and remembered) decide: the outline turned to a direction
+//!    is swept straight ahead with a hard margin (free run, lateral clearance), and the
+//!    room to turn in place is computed exactly in both directions from the swept circle
+//!    of the corners. When the local path is not free by these, the base picks itself the
+//!    best of VFH+'s candidates: [`SECTORS`] directions of 5° plus the target's (turn in
+//!    place, then straight) and two-arc trajectories (VFH+'s trajectory mask, the outline
+//!    checked along them and confirmed on the exact points), each costing the navigation
+//!    function at its end plus turning, a clearance below `clearance`, an end that leaves
+//!    no way on (facing a wall, entering a passage askew), and leaving the previous choice
+//!    (VFH+'s hysteresis term). Backing up straight is the way out of a wedge.
+//!
+//! The velocities: ω follows the chosen direction (proportional, limited by ω_max, by
+//! √(2·α·error) and by the rotation room; a turn in place only once the base has nearly
+//! stopped) or curvature (ω = κ·v); v is limited by v_max, the wheel speed limit,
+//! √(2·a·distance) for a smooth stop at the target and before each turn in place, the free
+//! run ahead (slow within `proximity_slow`, stop at `proximity_stop`), and a heading factor.
+//! Both then change by at most a_max·dt and α_max·dt per step.
+//!
+//! **Arrival.** Near the target and in sight, the base drives straight to it; within the
+//! position tolerance it stops and turns in place to θ_target (the short way when the
+//! swept corners allow it, else the long way), then reports [`NavState::Reached`] with
+//! v = ω = 0. Within 20 cm, a target behind the base is reached backwards.
+//!
+//! **Blocked.** When no motion is admissible, the outline placed at the target would overlap
+//! an obstacle, or the navigation function finds no way, the base stops; after
+//! [`BLOCKED_DELAY`] it reports [`NavState::Blocked`], and it resumes by itself when a way
+//! opens. Like any planner on a local window it can be misled by what it has not seen: the
+//! piloting layer gives intermediate targets where a global plan is needed.
+//!
+//! # Realtime
+//!
+//! [`Navigator::step`] runs inside the operative cycle: no allocation (the grids, about
+//! 1.5 MB, are allocated by [`Navigator::new`]), no lock, no I/O. Its work is bounded: the
+//! points near the base (at most [`OBSTACLE_CAPACITY`] seen plus the remembered cells of a
+//! disc), the candidates, one phase or [`PLAN_BUDGET`] cells of the navigation function and
+//! a bounded number of search expansions — the two budgets scaled to the period
+//! ([`BUDGET_PERIOD`]), so that a 1 kHz cycle does a fifth of the work of a 200 Hz one.
+//!
+//! # Obstacles
+//!
+//! [`ObstacleSet`] holds points in R_B (x forward, y left), in metres, at the pose passed to
+//! the same [`Navigator::step`]; [`ObstacleSet::carry`] moves a scan taken at an earlier
+//! pose there. It should cover the belt around the base, not only the laser (which sees
+//! nothing behind x = 0.65 m): the sonar belt too.
+
+mod avoidance;
+mod candidates;
+mod drive;
+mod grid;
+mod search;
+mod wavefront;
+
+#[cfg(test)]
+mod test_world;
+#[cfg(test)]
+mod tests;
+
+use candidates::Choice;
+use grid::LocalMap;
+use rt_core::config::{BaseGeometry, NavigationParams, SafetyLimits};
+use rt_core::odometry::{Pose2, wrap_angle};
+use rt_core::sensing::{OBSTACLE_CAPACITY, ObstacleSet};
+use search::{LocalSearch, SEARCH_BUDGET};
+use std::f64::consts::TAU;
+use wavefront::Wavefront;
+
+/// Number of sectors of the polar histogram (5° each).
+pub const SECTORS: usize = 72;
+
+/// Time without an admissible motion before [`NavState::Blocked`] is reported (s).
+pub const BLOCKED_DELAY: f64 = 1.0;
+
+/// How long the histogram grid remembers a point that is no longer seen (s).
+pub const MEMORY_TIME: f64 = 8.0;
+
+/// Cells per side of the histogram grid and of the navigation function.
+pub const GRID_CELLS: usize = 128;
+
+/// Size of a grid cell (m).
+pub const GRID_CELL: f64 = 0.05;
+
+/// Cells the wavefront settles per step of [`BUDGET_PERIOD`] (fewer at shorter periods):
+/// bounds the planner's share of one cycle.
+pub const PLAN_BUDGET: usize = 1024;
+
+/// The period the per-step budgets are given for (s): at 1 kHz a step does a fifth.
+pub const BUDGET_PERIOD: f64 = 0.005;
+
+/// Hard margin around the outline, as a fraction of `proximity_stop`: the distance to
+/// obstacles that a candidate motion and a turn in place keep.
+const HARD_MARGIN_FRACTION: f64 = 0.5;
+/// Distance over which the lateral clearance of a direction counts, as a fraction of
+/// `lookahead`.
+const COMMIT_FRACTION: f64 = 0.5;
+/// Shortest free run that makes a direction admissible (m); more at speed.
+const MIN_FREE: f64 = 0.25;
+/// Within this distance a target behind the base is reached backwards (m).
+const REVERSE_RADIUS: f64 = 0.2;
+/// Turning starts within this fraction of the position tolerance.
+const ARRIVAL_FRACTION: f64 = 0.5;
+
+/// Longest straight run of a direction candidate (m).
+const RAY_LENGTH: f64 = 1.5;
+/// Spacing of the check points on the outline (m). A point between two check points that
+/// are both `margin` away from it is at least √(margin² − step²/4) from the outline.
+const OUTLINE_STEP: f64 = 0.05;
+/// Capacity of the outline's check points, and of the discs that cover it.
+const OUTLINE_POINTS: usize = 128;
+const DISCS: usize = 16;
+
+/// Cost of turning in place (m of path per rad).
+const W_TURN: f64 = 0.4;
+/// Cost of turning along an arc (m of path per rad of heading change).
+const W_CURVE: f64 = 0.15;
+/// Cost of a clearance of zero (m of path), scaled linearly up to `clearance`.
+const W_CLEARANCE: f64 = 2.0;
+/// Cost of backing up (m of path), and how far and how fast (m, m/s).
+const W_BACK: f64 = 1.0;
+const BACK_LENGTH: f64 = 0.5;
+const BACK_SPEED: f64 = 0.1;
+
+/// Within this distance of the target the search ends, and the base drives straight (m).
+const SEARCH_ARRIVAL: f64 = 0.3;
+/// The base aims this far ahead on the local path (m), and drops the path beyond this
+/// deviation from it (m).
+const FOLLOW_AHEAD: f64 = 0.4;
+const FOLLOW_DEVIATION: f64 = 0.2;
+/// Longest lookahead used (m); a longer one in the knowledge base is capped to it.
+const LOOKAHEAD_MAX: f64 = 1.6;
+/// Capacity of the working set of points near the base: the points seen, plus at most one
+/// remembered point per cell of the disc of reach (radius about 2.3 m: some 7 300 cells).
+const NEAR_CAPACITY: usize = OBSTACLE_CAPACITY + 8192;
+
+/// A boxed slice of `n` copies of `value`, every element written now: no lazily mapped
+/// zero page is left to fault in later, inside the cycle (`vec![0; n]` would leave them).
+fn filled<T: Clone>(value: T, n: usize) -> Box<[T]> {
+    let mut v = Vec::with_capacity(n);
+    v.resize(n, value);
+    v.into_boxed_slice()
+}
+
+/// What the navigation is doing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum NavState {
+    /// Moving towards the target position.
+    #[default]
+    Driving,
+    /// At the target position, turning in place to the target heading.
+    Turning,
+    /// Within both tolerances; v = ω = 0 until a new target or a reset.
+    Reached,
+    /// No way (or the target is occupied) for [`BLOCKED_DELAY`]: stopped.
+    Blocked,
+}
+
+/// The output of one navigation step.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct NavCommand {
+    /// Forward speed of O_B (m/s).
+    pub v: f64,
+    /// Yaw rate (rad/s).
+    pub omega: f64,
+    /// The navigation state after this step.
+    pub state: NavState,
+}
+
+/// The navigation of OLMRA: a VFH+-style planner for the rectangular base, guided by a
+/// navigation function.
+#[derive(Debug, Clone)]
+pub struct Navigator {
+    position_tolerance: f64,
+    heading_tolerance: f64,
+    v_max: f64,
+    omega_max: f64,
+    a_max: f64,
+    alpha_max: f64,
+    clearance: f64,
+    lookahead: f64,
+    front: f64,
+    rear: f64,
+    half_width: f64,
+    half_track: f64,
+    wheel_v_max: f64,
+    proximity_stop: f64,
+    proximity_slow: f64,
+    margin: f64,
+    commit: f64,
+    /// Radius of the outline's farthest corner from O_B (m).
+    corner: f64,
+    near_radius_sq: f64,
+    /// Sector directions in R_B: (angle, cos, sin).
+    sectors: [(f64, f64, f64); SECTORS],
+    /// Check points on the outline (R_B).
+    outline: [[f64; 2]; OUTLINE_POINTS],
+    outline_len: usize,
+    /// Discs that cover the outline: centres on the x axis of R_B, and radius (m).
+    discs: [f64; DISCS],
+    discs_len: usize,
+    disc_radius: f64,
+    /// Points within reach of a sweep (R_B), seen and remembered, filled at each step.
+    near: Box<[[f64; 2]]>,
+    near_len: usize,
+    /// Obstacles around the base, kept while out of sight.
+    map: LocalMap,
+    /// The navigation function the base follows.
+    plan: Wavefront,
+    /// The local path along it, for the outline.
+    search: LocalSearch,
+    /// Time since `new` (s).
+    clock: f64,
+    target: Option<Pose2>,
+    state: NavState,
+    previous: Option<Choice>,
+    turn_sign: f64,
+    stalled: f64,
+    v: f64,
+    omega: f64,
+}
+
+impl Navigator {
+    /// A navigator at rest, with the knowledge base's parameters (already validated, SI).
+    /// Allocates its grids (a few hundred kB); [`step`](Self::step) never allocates.
+    pub fn new(params: &NavigationParams, geometry: &BaseGeometry, safety: &SafetyLimits) -> Self {
+        let margin = (HARD_MARGIN_FRACTION * safety.proximity_stop).min(params.clearance);
+        let corner = geometry.outline_front.hypot(geometry.outline_half_width);
+        // The working set holds a disc of reach: the lookahead is capped to keep it so.
+        let lookahead = params.lookahead.min(LOOKAHEAD_MAX);
+        let reach_x = geometry.outline_front + lookahead.max(RAY_LENGTH) + margin;
+        let reach_y = geometry.outline_half_width + params.clearance.max(margin);
+        let mut sectors = [(0.0, 1.0, 0.0); SECTORS];
+        for (k, s) in sectors.iter_mut().enumerate() {
+            let a = wrap_angle(k as f64 * TAU / SECTORS as f64);
+            *s = (a, a.cos(), a.sin());
+        }
+        let (f, r, w) = (
+            geometry.outline_front,
+            geometry.outline_rear,
+            geometry.outline_half_width,
+        );
+        let mut outline = [[0.0; 2]; OUTLINE_POINTS];
+        let mut outline_len = 0;
+        for (a, b) in [
+            ([f, -w], [f, w]),
+            ([f, w], [-r, w]),
+            ([-r, w], [-r, -w]),
+            ([-r, -w], [f, -w]),
+        ] {
+            let length = (b[0] - a[0]).hypot(b[1] - a[1]);
+            let n = ((length / OUTLINE_STEP).ceil() as usize).max(1);
+            for k in 0..n {
+                if outline_len < OUTLINE_POINTS {
+                    let t = k as f64 / n as f64;
+                    outline[outline_len] = [a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])];
+                    outline_len += 1;
+                }
+            }
+        }
+        // Discs of radius w + 2 cm covering the outline: each covers 2·a of its length.
+        let disc_radius = w + 0.02;
+        let a = (disc_radius * disc_radius - w * w).sqrt();
+        let span = (f + r - 2.0 * a).max(0.0);
+        let discs_len = ((span / (2.0 * a)).ceil() as usize + 1).min(DISCS);
+        let mut discs = [0.0; DISCS];
+        for (k, d) in discs.iter_mut().enumerate().take(discs_len) {
+            *d = -r + a + span * k as f64 / (discs_len - 1).max(1) as f64;
+        }
+        Self {
+            position_tolerance: params.position_tolerance,
+            heading_tolerance: params.heading_tolerance,
+            v_max: params.v_max,
+            omega_max: params.omega_max,
+            a_max: params.a_max,
+            alpha_max: params.alpha_max,
+            clearance: params.clearance,
+            lookahead,
+            front: f,
+            rear: r,
+            half_width: w,
+            half_track: geometry.half_track,
+            wheel_v_max: geometry.wheel_speed_max * geometry.wheel_radius,
+            proximity_stop: safety.proximity_stop,
+            proximity_slow: safety.proximity_slow.max(safety.proximity_stop),
+            margin,
+            commit: COMMIT_FRACTION * lookahead,
+            corner: corner.max(geometry.outline_rear.hypot(w)),
+            near_radius_sq: (reach_x * reach_x + reach_y * reach_y).max(corner * corner),
+            sectors,
+            outline,
+            outline_len,
+            discs,
+            discs_len,
+            disc_radius,
+            near: filled([0.0, 0.0], NEAR_CAPACITY),
+            near_len: 0,
+            map: LocalMap::new(),
+            plan: Wavefront::new(w + 0.5 * margin, w + params.clearance),
+            search: LocalSearch::new(),
+            clock: 0.0,
+            target: None,
+            state: NavState::Driving,
+            previous: None,
+            turn_sign: 0.0,
+            stalled: 0.0,
+            v: 0.0,
+            omega: 0.0,
+        }
+    }
+
+    /// Forgets the current target (state, plan, hysteresis, timers) so the next step starts
+    /// a new one; the obstacles are kept. The last command stays the reference of the
+    /// acceleration limits. A new target passed to [`step`](Self::step) resets by itself.
+    pub fn reset(&mut self) {
+        self.plan.reset();
+        self.search.reset();
+        self.target = None;
+        self.state = NavState::Driving;
+        self.previous = None;
+        self.turn_sign = 0.0;
+        self.stalled = 0.0;
+    }
+
+    /// Sets the velocity the acceleration limits start from (m/s, rad/s): the base's
+    /// velocity when navigation takes over from another mode or after a stop.
+    pub fn sync_velocity(&mut self, v: f64, omega: f64) {
+        self.v = if v.is_finite() { v } else { 0.0 };
+        self.omega = if omega.is_finite() { omega } else { 0.0 };
+    }
+
+    /// The state after the last step.
+    pub fn state(&self) -> NavState {
+        self.state
+    }
+
+    /// The hard margin (m) kept between the outline and obstacles by candidate motions and
+    /// turns in place.
+    pub fn margin(&self) -> f64 {
+        self.margin
+    }
+
+    /// One cycle: the command towards `target` (in R_A) from `pose`, avoiding `obstacles`
+    /// (in R_B at `pose`), `dt` (s) after the previous step. A `dt` that is not positive and
+    /// finite repeats the last command; a pose or target that is not finite stops the base.
+    pub fn step(
+        &mut self,
+        pose: Pose2,
+        target: Pose2,
+        obstacles: &ObstacleSet,
+        dt: f64,
+    ) -> NavCommand {
+        if !(dt.is_finite() && dt > 0.0) {
+            return self.last();
+        }
+        let finite = |p: Pose2| p.x.is_finite() && p.y.is_finite() && p.theta.is_finite();
+        if !(finite(pose) && finite(target)) {
+            self.state = NavState::Blocked;
+            return self.output(0.0, 0.0, dt);
+        }
+        if self.target != Some(target) {
+            self.reset();
+            self.target = Some(target);
+        }
+        self.clock += dt;
+        self.map.now_ms = (self.clock * 1e3) as u64 as u32;
+        self.map.step = self.map.step.wrapping_add(1);
+        self.map
+            .insert(pose, obstacles, self.corner + self.clearance);
+        if self.state == NavState::Reached {
+            return self.output(0.0, 0.0, dt);
+        }
+        self.collect_near(pose, obstacles);
+        // The planners' work per step follows the period: the same work per second.
+        let share = (dt / BUDGET_PERIOD).clamp(0.2, 1.0);
+        let plan_budget = ((PLAN_BUDGET as f64 * share) as usize).max(1);
+        let search_budget = ((SEARCH_BUDGET as f64 * share) as usize).max(1);
+        self.plan.advance(pose, target, &self.map, plan_budget);
+        self.advance_search(pose, target, search_budget);
+
+        let (c, s) = (pose.theta.cos(), pose.theta.sin());
+        let (dx, dy) = (target.x - pose.x, target.y - pose.y);
+        let (tx, ty) = (c * dx + s * dy, -s * dx + c * dy);
+        let distance = dx.hypot(dy);
+        let heading_error = wrap_angle(target.theta - pose.theta);
+        if self.target_occupied(tx, ty, heading_error) {
+            return self.hold(dt);
+        }
+        if self.state == NavState::Turning {
+            if distance > self.position_tolerance {
+                self.state = NavState::Driving;
+                self.turn_sign = 0.0;
+            }
+        } else if distance <= ARRIVAL_FRACTION * self.position_tolerance {
+            self.state = NavState::Turning;
+        }
+        let room = self.rotation_room();
+        if self.state == NavState::Turning {
+            self.turn(heading_error, room, dt)
+        } else if distance < REVERSE_RADIUS && tx < 0.0 {
+            self.reverse(tx, ty, distance, room, dt)
+        } else if self.plan.unreachable(pose, target) {
+            self.hold(dt)
+        } else {
+            self.drive(pose, target, (tx, ty), room, dt)
+        }
+    }
+
+    /// The last command, with the current state.
+    fn last(&self) -> NavCommand {
+        NavCommand {
+            v: self.v,
+            omega: self.omega,
+            state: self.state,
+        }
+    }
+
+    /// Rate-limits the wanted velocities, stores and returns them.
+    fn output(&mut self, v_want: f64, omega_want: f64, dt: f64) -> NavCommand {
+        let dv = self.a_max * dt;
+        let dw = self.alpha_max * dt;
+        let v_want = v_want.clamp(-self.v_max, self.v_max);
+        let omega_want = omega_want.clamp(-self.omega_max, self.omega_max);
+        self.v += (v_want - self.v).clamp(-dv, dv);
+        self.omega += (omega_want - self.omega).clamp(-dw, dw);
+        self.last()
+    }
+
+    /// Stops; reports Blocked once stopped for longer than [`BLOCKED_DELAY`].
+    fn hold(&mut self, dt: f64) -> NavCommand {
+        self.stalled += dt;
+        self.state = if self.stalled >= BLOCKED_DELAY {
+            NavState::Blocked
+        } else {
+            NavState::Driving
+        };
+        self.turn_sign = 0.0;
+        self.output(0.0, 0.0, dt)
+    }
+}

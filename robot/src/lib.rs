@@ -1,0 +1,7 @@
+//! The `robot` launcher of the RobuTER/ULM controller: the one crate that links every
+//! process. `robot sim` starts the sim plant, the operative layers and the piloting agents
+//! as separate processes (the same binary re-executed in each role), and the other
+//! subcommands are the operator console's shell commands.
+#![warn(missing_docs)]
+
+pub mod launcher;

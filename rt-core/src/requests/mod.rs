@@ -1,0 +1,43 @@
+//! The request protocol between the agents (paper §6.3 to §6.5): typed codes, the
+//! requester's lease of a TARGET, the operative layers' tracker of the request they serve,
+//! and the plumbing of requests and reports over iceoryx2.
+//!
+//! A request is a typed frame with an id, a deadline and exactly one report (DONE,
+//! UNREACHABLE, LIMIT, OBSTACLE, TIMEOUT, REJECTED, ABORTED, plus a detail code), as
+//! correlated publish-subscribe: `plara/request` → `plara/report`, `plmra/request` →
+//! `plmra/report`, and for the operative layers the TARGET commands on `base/command` /
+//! `arm/command` with their reports on `base/report` / `arm/report`.
+//!
+//! - [`codes`]: the `#[repr(u32)]` enums, checked once at the frame boundary.
+//! - [`lease`]: the requester's side of a leased TARGET, one state machine for every
+//!   requester.
+//! - [`tracker`]: the operative layer's side: lease, deadline, one report per id.
+//! - [`link`]: servers, clients and the report filter over iceoryx2.
+
+pub mod codes;
+pub mod lease;
+pub mod link;
+pub mod tracker;
+
+pub use codes::{
+    ArmCmdKind, BaseCmdKind, Detail, FrameRef, Mode, Outcome, RequestKind, UnknownCode,
+};
+pub use lease::{Lease, LeasedCommand, TARGET_RENEW_NS};
+pub use link::{
+    Client, IdSource, PEER_TIMEOUT_NS, REPORT_GRACE_NS, REQUEST_MAX_AGE_NS, RESEND_PERIOD_NS,
+    STATUS_PERIOD_NS, Server, check_request, report_for, report_from,
+};
+pub use tracker::{Arrival, ENDED_MEMORY, REPORTS_PER_CYCLE, RequestTracker};
+
+/// OLARA reports a joint TARGET DONE once every measured joint is within this of its
+/// target: 0.1° (rad). What DONE means on `arm/report`, for the layer and its requesters.
+pub const ARM_REACHED_TOLERANCE: f64 = 0.1 * std::f64::consts::PI / 180.0;
+
+/// Seconds to nanoseconds, saturating (the knowledge base bounds every duration).
+pub fn secs_to_ns(s: f64) -> u64 {
+    if s.is_finite() && s > 0.0 {
+        (s * 1e9).round().min(u64::MAX as f64) as u64
+    } else {
+        0
+    }
+}
