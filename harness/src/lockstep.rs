@@ -21,11 +21,10 @@ use rt_core::can::CanBus;
 use rt_core::can::loopback::{LoopbackBus, LoopbackHub};
 use rt_core::can::trace::TraceRecord;
 use rt_core::config::KnowledgeBase;
-use rt_core::frames::{
-    ARM_JOINTS, ArmCommand, ArmState, BaseCommand, BaseState, agent, arm_cmd, base_cmd, status,
-};
+use rt_core::frames::{ARM_JOINTS, ArmCommand, ArmState, BaseCommand, BaseState, agent, status};
 use rt_core::odometry::Pose2;
 use rt_core::requests::Lease;
+use rt_core::requests::{ArmCmdKind, BaseCmdKind};
 use sim_plant::{Plant, PlantOptions, World};
 
 /// Receive-queue capacity of every endpoint of the lockstep bus (frames).
@@ -274,7 +273,7 @@ impl Lockstep {
 /// A TARGET command to OLMRA (header left empty).
 pub fn base_target(target: Pose2, request_id: u64) -> BaseCommand {
     BaseCommand {
-        kind: base_cmd::TARGET,
+        kind: BaseCmdKind::Target.code(),
         target: [target.x, target.y, target.theta],
         request_id,
         ..BaseCommand::default()
@@ -284,7 +283,7 @@ pub fn base_target(target: Pose2, request_id: u64) -> BaseCommand {
 /// A TARGET command to OLARA (header left empty; velocities 0: the configured maxima).
 pub fn arm_target(q: [f64; ARM_JOINTS], request_id: u64) -> ArmCommand {
     ArmCommand {
-        kind: arm_cmd::TARGET,
+        kind: ArmCmdKind::Target.code(),
         q,
         request_id,
         ..ArmCommand::default()

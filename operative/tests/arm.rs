@@ -12,8 +12,9 @@ use operative::supervision::Rejection;
 use rt_core::can::CanBus;
 use rt_core::can::map::{self, Message};
 use rt_core::config::KnowledgeBase;
-use rt_core::frames::{ARM_JOINTS, ArmCommand, ArmState, arm_cmd, gripper, mode, status};
+use rt_core::frames::{ARM_JOINTS, ArmCommand, ArmState, gripper, status};
 use rt_core::requests::ARM_REACHED_TOLERANCE as REACHED_TOLERANCE;
+use rt_core::requests::{ArmCmdKind, Mode};
 
 const MS: u64 = 1_000_000;
 
@@ -106,11 +107,11 @@ fn gate_rejects_counts_and_never_moves() {
             "command {i} ({why:?}) not counted"
         );
         assert_eq!(rig.olara.last_rejection(), Some(why), "command {i}");
-        assert!(s.mode != mode::DIRECT && s.mode != mode::TARGET);
+        assert!(s.mode != Mode::Direct.code() && s.mode != Mode::Target.code());
         assert_still(&before, &s);
     }
     // Repeated seq.
-    let stop = rig.command(arm_cmd::STOP);
+    let stop = rig.command(ArmCmdKind::Stop.code());
     rig.send(stop);
     rig.step();
     let n = rig.io.state().rejected;
@@ -184,7 +185,7 @@ fn targets_are_reached_within_a_tenth_of_a_degree_inside_the_limits() {
         }
         follow(&mut rig, v_eff, 60.0);
         let s = *rig.io.state();
-        assert_eq!(s.mode, mode::TARGET);
+        assert_eq!(s.mode, Mode::Target.code());
         assert_eq!(s.request_id, 100 + id as u64);
         assert_eq!(s.q_target, q);
         for k in 0..ARM_JOINTS {
@@ -238,7 +239,7 @@ fn direct_mode_stops_on_a_limit_and_the_watchdog_freezes_the_setpoints() {
         prev = s;
     }
     let s = prev;
-    assert_eq!(s.mode, mode::DIRECT);
+    assert_eq!(s.mode, Mode::Direct.code());
     assert_eq!(s.q_cmd[0], l.q_max[0]);
     assert_eq!(s.q_cmd[4], l.q_min[4]);
     assert_ne!(s.flags & status::AT_LIMIT, 0);
@@ -264,7 +265,7 @@ fn direct_mode_stops_on_a_limit_and_the_watchdog_freezes_the_setpoints() {
     };
     assert!(zero_at - last_stamp <= wd + 2 * rig.period && zero_at - last_stamp >= wd);
     let frozen = *rig.io.state();
-    assert_eq!(frozen.mode, mode::STOPPED);
+    assert_eq!(frozen.mode, Mode::Stopped.code());
     assert_ne!(frozen.flags & status::WATCHDOG, 0);
     rig.steps(100);
     assert_still(&frozen, rig.io.state());
@@ -277,16 +278,20 @@ fn estop_is_latched_until_reset_and_reset_leaves_the_arm_stopped() {
     let c = rig.target([0.5; ARM_JOINTS], [0.0; ARM_JOINTS]);
     rig.send(c);
     rig.steps(200);
-    let c = rig.command(arm_cmd::ESTOP);
+    let c = rig.command(ArmCmdKind::Estop.code());
     rig.send(c);
     rig.step();
     let frozen = *rig.io.state();
-    assert_eq!(frozen.mode, mode::ESTOP);
+    assert_eq!(frozen.mode, Mode::Estop.code());
     assert_ne!(frozen.flags & status::ESTOP_LATCHED, 0);
     assert_eq!(frozen.qd_cmd, [0.0; ARM_JOINTS]);
     assert_eq!(rig.cards.enabled, [false, false]);
     let before = frozen.rejected;
-    for kind in [arm_cmd::VELOCITY, arm_cmd::TARGET, arm_cmd::GRIPPER_CLOSE] {
+    for kind in [
+        ArmCmdKind::Velocity.code(),
+        ArmCmdKind::Target.code(),
+        ArmCmdKind::GripperClose.code(),
+    ] {
         let c = rig.command(kind);
         rig.send(c);
         rig.step();
@@ -294,11 +299,11 @@ fn estop_is_latched_until_reset_and_reset_leaves_the_arm_stopped() {
     assert_eq!(rig.io.state().rejected, before + 3);
     assert_eq!(rig.olara.last_rejection(), Some(Rejection::EstopLatched));
     assert_still(&frozen, rig.io.state());
-    let c = rig.command(arm_cmd::RESET);
+    let c = rig.command(ArmCmdKind::Reset.code());
     rig.send(c);
     rig.steps(50);
     let s = *rig.io.state();
-    assert_eq!(s.mode, mode::STOPPED);
+    assert_eq!(s.mode, Mode::Stopped.code());
     assert_eq!(s.flags & status::ESTOP_LATCHED, 0);
     assert_eq!(s.qd_cmd, [0.0; ARM_JOINTS]);
     assert_eq!(rig.cards.enabled, [true, true]);
@@ -315,18 +320,18 @@ fn estop_is_latched_until_reset_and_reset_leaves_the_arm_stopped() {
 fn gripper_opens_and_closes_and_effort_is_read() {
     let mut rig = ArmRig::new();
     rig.warm_up();
-    let c = rig.command(arm_cmd::GRIPPER_CLOSE);
+    let c = rig.command(ArmCmdKind::GripperClose.code());
     rig.send(c);
     rig.steps(3);
     assert_eq!(rig.io.state().gripper, gripper::CLOSED);
-    let c = rig.command(arm_cmd::GRIPPER_OPEN);
+    let c = rig.command(ArmCmdKind::GripperOpen.code());
     rig.send(c);
     rig.steps(3);
     let s = *rig.io.state();
     assert_eq!(s.gripper, gripper::OPEN);
     assert_eq!(
         s.mode,
-        mode::IDLE,
+        Mode::Idle.code(),
         "gripper commands leave the joints alone"
     );
     assert!(
@@ -347,7 +352,11 @@ fn silent_or_faulted_card_holds_the_arm_and_a_target_resumes() {
     rig.steps(5);
     let s = *rig.io.state();
     assert_ne!(s.flags & status::CARD_SILENT, 0);
-    assert_eq!(s.mode, mode::TARGET, "a target is paused, not abandoned");
+    assert_eq!(
+        s.mode,
+        Mode::Target.code(),
+        "a target is paused, not abandoned"
+    );
     assert_eq!(s.qd_cmd, [0.0; ARM_JOINTS]);
     let held = s.q_cmd;
     rig.steps(50);
@@ -421,7 +430,7 @@ fn malformed_can_frames_are_counted_without_panic() {
 fn shutdown_disables_both_cards() {
     let mut rig = ArmRig::new();
     rig.warm_up();
-    let c = rig.command(arm_cmd::GRIPPER_CLOSE);
+    let c = rig.command(ArmCmdKind::GripperClose.code());
     rig.send(c);
     rig.step();
     rig.olara.shutdown(&mut rig.bus);

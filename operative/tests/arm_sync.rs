@@ -11,7 +11,8 @@ mod common;
 use common::ArmRig;
 use operative::OperativeLayer as _;
 use rt_core::config::ArmConfig;
-use rt_core::frames::{ARM_JOINTS, ArmState, mode, status};
+use rt_core::frames::{ARM_JOINTS, ArmState, status};
+use rt_core::requests::Mode;
 
 /// Flags of a safety hold: the setpoint stops at once by design, so the steps into and out
 /// of one are not profile steps.
@@ -86,7 +87,7 @@ struct Tally {
 /// continuous profile every period, so the mean-value theorem bounds each difference by
 /// the limit itself; only rounding needs slack.
 fn check_profile(arm: &ArmConfig, dt: f64, m: &Motion) -> Tally {
-    let in_motion = |s: &ArmState| s.mode == mode::TARGET && s.request_id == m.request_id;
+    let in_motion = |s: &ArmState| s.mode == Mode::Target.code() && s.request_id == m.request_id;
     let step = |p: &ArmState, s: &ArmState| {
         s.header.seq == p.header.seq + 1
             && (s.flags | p.flags) & HOLD == 0

@@ -8,7 +8,8 @@ use operative::OperativeLayer as _;
 use operative::supervision::Rejection;
 use rt_core::can::CanBus;
 use rt_core::can::map::{self, Message};
-use rt_core::frames::{BaseCommand, LaserScan, base_cmd, mode, status};
+use rt_core::frames::{BaseCommand, LaserScan, status};
+use rt_core::requests::{BaseCmdKind, Mode};
 
 const MS: u64 = 1_000_000;
 
@@ -27,7 +28,7 @@ fn idle_base_publishes_every_cycle_and_stays_still() {
     rig.steps(50);
     assert_eq!(rig.io.states_published(), 50);
     let s = rig.io.state();
-    assert_eq!(s.mode, mode::IDLE);
+    assert_eq!(s.mode, Mode::Idle.code());
     assert_eq!(s.header.seq, 50);
     assert_eq!(
         s.flags & (status::CARD_SILENT | status::CARD_FAULT),
@@ -64,10 +65,10 @@ fn gate_rejects_counts_and_never_moves() {
     future.header.stamp_ns = rig.now + age + MS;
     bad.push((future, Rejection::FromTheFuture));
     bad.push((rig.command(99), Rejection::UnknownKind(99)));
-    let mut t = rig.command(base_cmd::TARGET);
+    let mut t = rig.command(BaseCmdKind::Target.code());
     t.target = [1.0, f64::NAN, 0.0];
     bad.push((t, Rejection::NotFinite));
-    let mut t = rig.command(base_cmd::TARGET);
+    let mut t = rig.command(BaseCmdKind::Target.code());
     t.target = [1.0, 0.0, 0.0];
     t.max_speed = -0.1;
     bad.push((t, Rejection::OutOfRange));
@@ -87,14 +88,14 @@ fn gate_rejects_counts_and_never_moves() {
             "command {i} ({why:?}) not counted"
         );
         assert_eq!(rig.olmra.last_rejection(), Some(why), "command {i}");
-        assert_ne!(s.mode, mode::DIRECT);
-        assert_ne!(s.mode, mode::TARGET);
+        assert_ne!(s.mode, Mode::Direct.code());
+        assert_ne!(s.mode, Mode::Target.code());
         assert_still(&rig);
     }
     assert_eq!(rig.olmra.counter_values().rejected, rig.io.state().rejected);
 
     // A repeated seq from the same sender is not re-applied.
-    let stop = rig.command(base_cmd::STOP);
+    let stop = rig.command(BaseCmdKind::Stop.code());
     rig.send(stop);
     rig.step();
     let n = rig.io.state().rejected;
@@ -104,7 +105,7 @@ fn gate_rejects_counts_and_never_moves() {
     rig.steps(5);
     assert_eq!(rig.io.state().rejected, n + 1);
     assert_eq!(rig.olmra.last_rejection(), Some(Rejection::Repeated));
-    assert_eq!(rig.io.state().mode, mode::STOPPED);
+    assert_eq!(rig.io.state().mode, Mode::Stopped.code());
     assert_still(&rig);
     assert_eq!(rig.card.angle_moved(), 0.0);
 }
@@ -125,7 +126,7 @@ fn watchdog_zeroes_the_command_within_watchdog_plus_two_periods() {
     rig.warm_up();
     drive(&mut rig, 0.2, 0.1, 1.0);
     let s = *rig.io.state();
-    assert_eq!(s.mode, mode::DIRECT);
+    assert_eq!(s.mode, Mode::Direct.code());
     assert!(s.cmd_right > 0.0 && s.cmd_left > 0.0, "{s:?}");
     assert!(s.x > 0.05, "the base moved: {s:?}");
     let last_stamp = rig.now - rig.period; // the last command was stamped in the last step
@@ -156,12 +157,12 @@ fn watchdog_zeroes_the_command_within_watchdog_plus_two_periods() {
         (zero_at - last_stamp) / MS
     );
     let s = rig.io.state();
-    assert_eq!(s.mode, mode::STOPPED);
+    assert_eq!(s.mode, Mode::Stopped.code());
     assert_ne!(s.flags & status::WATCHDOG, 0);
     // A new command clears the flag and drives again.
     drive(&mut rig, 0.1, 0.0, 0.1);
     assert_eq!(rig.io.state().flags & status::WATCHDOG, 0);
-    assert_eq!(rig.io.state().mode, mode::DIRECT);
+    assert_eq!(rig.io.state().mode, Mode::Direct.code());
 }
 
 #[test]
@@ -170,10 +171,10 @@ fn stop_is_immediate() {
     rig.warm_up();
     drive(&mut rig, 0.3, 0.0, 0.5);
     assert!(rig.io.state().cmd_right > 0.0);
-    let c = rig.command(base_cmd::STOP);
+    let c = rig.command(BaseCmdKind::Stop.code());
     rig.send(c);
     rig.step();
-    assert_eq!(rig.io.state().mode, mode::STOPPED);
+    assert_eq!(rig.io.state().mode, Mode::Stopped.code());
     assert_still(&rig);
     assert_eq!(
         rig.card.last_omega,
@@ -187,17 +188,17 @@ fn estop_is_latched_until_reset_and_reset_leaves_the_base_stopped() {
     let mut rig = BaseRig::new();
     rig.warm_up();
     drive(&mut rig, 0.3, 0.0, 0.5);
-    let c = rig.command(base_cmd::ESTOP);
+    let c = rig.command(BaseCmdKind::Estop.code());
     rig.send(c);
     rig.step();
     let s = *rig.io.state();
-    assert_eq!(s.mode, mode::ESTOP);
+    assert_eq!(s.mode, Mode::Estop.code());
     assert_ne!(s.flags & status::ESTOP_LATCHED, 0);
     assert_still(&rig);
     assert!(!rig.card.enabled, "motors disabled in ESTOP");
     let before = s.rejected;
     drive(&mut rig, 0.3, 0.0, 0.2);
-    let mut t = rig.command(base_cmd::TARGET);
+    let mut t = rig.command(BaseCmdKind::Target.code());
     t.target = [1.0, 0.0, 0.0];
     rig.send(t);
     rig.step();
@@ -208,17 +209,21 @@ fn estop_is_latched_until_reset_and_reset_leaves_the_base_stopped() {
         "every motion command refused and counted"
     );
     assert_eq!(rig.olmra.last_rejection(), Some(Rejection::EstopLatched));
-    assert_eq!(s.mode, mode::ESTOP);
+    assert_eq!(s.mode, Mode::Estop.code());
     assert_still(&rig);
-    let c = rig.command(base_cmd::STOP);
+    let c = rig.command(BaseCmdKind::Stop.code());
     rig.send(c);
     rig.step();
-    assert_eq!(rig.io.state().mode, mode::ESTOP, "STOP does not release it");
-    let c = rig.command(base_cmd::RESET);
+    assert_eq!(
+        rig.io.state().mode,
+        Mode::Estop.code(),
+        "STOP does not release it"
+    );
+    let c = rig.command(BaseCmdKind::Reset.code());
     rig.send(c);
     rig.steps(20);
     let s = *rig.io.state();
-    assert_eq!(s.mode, mode::STOPPED);
+    assert_eq!(s.mode, Mode::Stopped.code());
     assert_eq!(s.flags & status::ESTOP_LATCHED, 0);
     assert_still(&rig);
     assert!(rig.card.enabled, "re-enabled (at zero speed) after reset");
@@ -230,12 +235,12 @@ fn estop_is_latched_until_reset_and_reset_leaves_the_base_stopped() {
 fn estop_and_velocity_in_the_same_cycle_keeps_the_estop() {
     let mut rig = BaseRig::new();
     rig.warm_up();
-    let e = rig.command(base_cmd::ESTOP);
+    let e = rig.command(BaseCmdKind::Estop.code());
     let v = rig.velocity(0.2, 0.0);
     rig.send(e);
     rig.send(v);
     rig.steps(3);
-    assert_eq!(rig.io.state().mode, mode::ESTOP);
+    assert_eq!(rig.io.state().mode, Mode::Estop.code());
     assert_eq!(rig.io.state().rejected, 1);
     assert_still(&rig);
 }
@@ -378,7 +383,7 @@ fn silent_card_stops_the_base_and_refuses_motion() {
     drive(&mut rig, 0.3, 0.0, 0.05);
     let s = *rig.io.state();
     assert_ne!(s.flags & status::CARD_SILENT, 0, "{s:?}");
-    assert_eq!(s.mode, mode::STOPPED);
+    assert_eq!(s.mode, Mode::Stopped.code());
     assert_still(&rig);
     assert_eq!(rig.olmra.last_rejection(), Some(Rejection::CardNotReady));
     rig.card.silent = false;
@@ -397,7 +402,7 @@ fn card_fault_stops_the_base() {
     drive(&mut rig, 0.3, 0.0, 0.05);
     let s = *rig.io.state();
     assert_ne!(s.flags & status::CARD_FAULT, 0, "{s:?}");
-    assert_eq!(s.mode, mode::STOPPED);
+    assert_eq!(s.mode, Mode::Stopped.code());
     assert_still(&rig);
     assert!(
         rig.card.enabled,
@@ -442,14 +447,14 @@ fn malformed_can_frames_are_counted_without_panic() {
     }
     rig.steps(5);
     assert!(rig.olmra.counter_values().can_rx >= rx0 + sent);
-    assert_eq!(rig.io.state().mode, mode::IDLE);
+    assert_eq!(rig.io.state().mode, Mode::Idle.code());
 }
 
 #[test]
 fn target_is_reached_and_reported() {
     let mut rig = BaseRig::new();
     rig.warm_up();
-    let mut t = rig.command(base_cmd::TARGET);
+    let mut t = rig.command(BaseCmdKind::Target.code());
     t.target = [1.2, 0.4, 0.5];
     t.request_id = 42;
     rig.send(t);
@@ -471,7 +476,7 @@ fn target_is_reached_and_reported() {
     }
     let s = *rig.io.state();
     assert!(reached, "target not reached: {s:?}");
-    assert_eq!(s.mode, mode::TARGET);
+    assert_eq!(s.mode, Mode::Target.code());
     assert_eq!(s.request_id, 42);
     assert_eq!(s.target, [1.2, 0.4, 0.5]);
     let tol = rig.kb.navigation.position_tolerance;

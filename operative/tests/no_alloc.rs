@@ -18,10 +18,10 @@ use rt_core::can::CanBus;
 use rt_core::can::sim::SimCanBus;
 use rt_core::config::{ArmConfig, KnowledgeBase};
 use rt_core::frames::{
-    ARM_JOINTS, ArmCommand, ArmState, BaseCommand, BaseState, Header, LaserScan, agent, arm_cmd,
-    base_cmd, mode,
+    ARM_JOINTS, ArmCommand, ArmState, BaseCommand, BaseState, Header, LaserScan, agent,
 };
 use rt_core::odometry::Pose2;
+use rt_core::requests::{ArmCmdKind, BaseCmdKind, Mode};
 use rt_core::services::{
     self, ArmCommandTopic, ArmStateTopic, BaseCommandTopic, BaseStateTopic, LaserTopic,
 };
@@ -70,7 +70,7 @@ fn base_in_every_mode(rig: &mut BaseRig, scan: &LaserScan) {
     rig.card.sonar[7] = 0.6;
     rig.card.sonar[8] = 0.7;
     rig.card.sonar[15] = 1.5;
-    let mut t = rig.command(base_cmd::TARGET);
+    let mut t = rig.command(BaseCmdKind::Target.code());
     t.target = [2.0, 1.0, 0.3];
     rig.send(t);
     for _ in 0..300 {
@@ -79,14 +79,14 @@ fn base_in_every_mode(rig: &mut BaseRig, scan: &LaserScan) {
         rig.io.set_laser(&s);
         rig.step();
     }
-    assert_eq!(rig.io.state().mode, mode::TARGET);
+    assert_eq!(rig.io.state().mode, Mode::Target.code());
     assert!(
         rig.olmra.obstacles().len() > 100,
         "obstacles present: {}",
         rig.olmra.obstacles().len()
     );
     // Stop, rejected commands, malformed frames, emergency stop, reset.
-    let c = rig.command(base_cmd::STOP);
+    let c = rig.command(BaseCmdKind::Stop.code());
     rig.send(c);
     rig.steps(20);
     let c = rig.velocity(f64::NAN, 0.0);
@@ -95,18 +95,18 @@ fn base_in_every_mode(rig: &mut BaseRig, scan: &LaserScan) {
         let _ = rig.card.bus.send(&f);
     }
     rig.steps(5);
-    let c = rig.command(base_cmd::ESTOP);
+    let c = rig.command(BaseCmdKind::Estop.code());
     rig.send(c);
     for _ in 0..100 {
         let c = rig.velocity(0.2, 0.0);
         rig.send(c);
         rig.step();
     }
-    assert_eq!(rig.io.state().mode, mode::ESTOP);
-    let c = rig.command(base_cmd::RESET);
+    assert_eq!(rig.io.state().mode, Mode::Estop.code());
+    let c = rig.command(BaseCmdKind::Reset.code());
     rig.send(c);
     rig.steps(20);
-    assert_eq!(rig.io.state().mode, mode::STOPPED);
+    assert_eq!(rig.io.state().mode, Mode::Stopped.code());
     rig.olmra.shutdown(&mut rig.bus);
 }
 
@@ -127,14 +127,14 @@ fn arm_in_every_mode(rig: &mut ArmRig, l: &ArmConfig) {
     rig.send(c);
     rig.steps(1);
     rig.steps(299);
-    assert_eq!(rig.io.state().mode, mode::TARGET);
+    assert_eq!(rig.io.state().mode, Mode::Target.code());
     // Retarget mid-motion (a new Ruckig plan inside the cycle).
     let c = rig.target(l.q_min, [0.0; ARM_JOINTS]);
     rig.send(c);
     rig.steps(300);
-    let c = rig.command(arm_cmd::GRIPPER_CLOSE);
+    let c = rig.command(ArmCmdKind::GripperClose.code());
     rig.send(c);
-    let c = rig.command(arm_cmd::STOP);
+    let c = rig.command(ArmCmdKind::Stop.code());
     rig.send(c);
     rig.steps(20);
     let c = rig.target([f64::NAN; ARM_JOINTS], [0.0; ARM_JOINTS]);
@@ -143,18 +143,18 @@ fn arm_in_every_mode(rig: &mut ArmRig, l: &ArmConfig) {
         let _ = rig.cards.bus.send(&f);
     }
     rig.steps(5);
-    let c = rig.command(arm_cmd::ESTOP);
+    let c = rig.command(ArmCmdKind::Estop.code());
     rig.send(c);
     for _ in 0..100 {
         let c = rig.velocity([0.1; ARM_JOINTS]);
         rig.send(c);
         rig.step();
     }
-    assert_eq!(rig.io.state().mode, mode::ESTOP);
-    let c = rig.command(arm_cmd::RESET);
+    assert_eq!(rig.io.state().mode, Mode::Estop.code());
+    let c = rig.command(ArmCmdKind::Reset.code());
     rig.send(c);
     rig.steps(20);
-    assert_eq!(rig.io.state().mode, mode::STOPPED);
+    assert_eq!(rig.io.state().mode, Mode::Stopped.code());
     rig.olara.shutdown(&mut rig.bus);
 }
 
@@ -187,12 +187,12 @@ fn iceoryx_findings(n: usize) -> IceoryxFindings {
     let scan = wall_scan(&kb, 1.0);
     let base_cmd = |seq: u64| BaseCommand {
         header: Header::new(agent::PLMRA, seq, 0),
-        kind: base_cmd::STOP,
+        kind: BaseCmdKind::Stop.code(),
         ..BaseCommand::default()
     };
     let arm_cmd = |seq: u64| ArmCommand {
         header: Header::new(agent::PLARA, seq, 0),
-        kind: arm_cmd::STOP,
+        kind: ArmCmdKind::Stop.code(),
         ..ArmCommand::default()
     };
 
@@ -276,14 +276,14 @@ fn iceoryx_findings(n: usize) -> IceoryxFindings {
             permit_alloc(|| {
                 let v = BaseCommand {
                     header: Header::new(agent::PLMRA, seq, now),
-                    kind: base_cmd::VELOCITY,
+                    kind: BaseCmdKind::Velocity.code(),
                     v: 0.1,
                     ..BaseCommand::default()
                 };
                 let _ = services::publish(&base_cmd_pub, v);
                 let qd = ArmCommand {
                     header: Header::new(agent::PLARA, seq, now),
-                    kind: arm_cmd::VELOCITY,
+                    kind: ArmCmdKind::Velocity.code(),
                     qd: [0.05; ARM_JOINTS],
                     ..ArmCommand::default()
                 };
@@ -341,7 +341,12 @@ fn iceoryx_findings(n: usize) -> IceoryxFindings {
         "the base drove over iceoryx2: {:?}",
         olmra.state()
     );
-    assert_eq!(olara.state().mode, mode::DIRECT, "{:?}", olara.state());
+    assert_eq!(
+        olara.state().mode,
+        Mode::Direct.code(),
+        "{:?}",
+        olara.state()
+    );
     IceoryxFindings {
         command_publish,
         base_command_receive,

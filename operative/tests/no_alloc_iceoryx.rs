@@ -21,10 +21,9 @@ use rt_core::can::CanBus;
 use rt_core::can::sim::SimCanBus;
 use rt_core::config::KnowledgeBase;
 use rt_core::cycle::now_ns;
-use rt_core::frames::{
-    ARM_JOINTS, ArmCommand, BaseCommand, Header, LaserScan, agent, arm_cmd, base_cmd, mode,
-};
+use rt_core::frames::{ARM_JOINTS, ArmCommand, BaseCommand, Header, LaserScan, agent};
 use rt_core::odometry::Pose2;
+use rt_core::requests::{ArmCmdKind, BaseCmdKind, Mode};
 use rt_core::rt_alloc::{self, RtAllocStats, RtAllocator};
 use rt_core::services::{self, ArmCommandTopic, BaseCommandTopic, Ipc, LaserTopic, Pub};
 use std::alloc::{GlobalAlloc, Layout};
@@ -297,7 +296,7 @@ impl IoxBase {
         BaseCommand {
             v,
             omega,
-            ..self.command(base_cmd::VELOCITY)
+            ..self.command(BaseCmdKind::Velocity.code())
         }
     }
 
@@ -368,7 +367,7 @@ impl IoxArm {
     fn velocity(&mut self, qd: [f64; ARM_JOINTS]) -> ArmCommand {
         ArmCommand {
             qd,
-            ..self.command(arm_cmd::VELOCITY)
+            ..self.command(ArmCmdKind::Velocity.code())
         }
     }
 
@@ -376,7 +375,7 @@ impl IoxArm {
         ArmCommand {
             q,
             v_max,
-            ..self.command(arm_cmd::TARGET)
+            ..self.command(ArmCmdKind::Target.code())
         }
     }
 
@@ -398,7 +397,7 @@ fn base_in_every_mode(rig: &mut IoxBase, scan: &LaserScan) {
     rig.card.sonar[7] = 0.6;
     rig.card.sonar[8] = 0.7;
     rig.card.sonar[15] = 1.5;
-    let mut t = rig.command(base_cmd::TARGET);
+    let mut t = rig.command(BaseCmdKind::Target.code());
     t.target = [2.0, 1.0, 0.3];
     rig.send(t);
     for i in 0..300 {
@@ -407,19 +406,19 @@ fn base_in_every_mode(rig: &mut IoxBase, scan: &LaserScan) {
         services::publish(&rig.laser, s).unwrap();
         if i % 10 == 9 {
             // Renew the lease, as a live requester does every 50 ms.
-            let header = rig.command(base_cmd::TARGET).header;
+            let header = rig.command(BaseCmdKind::Target.code()).header;
             rig.send(BaseCommand { header, ..t });
         }
         rig.step();
     }
-    assert_eq!(rig.olmra.state().mode, mode::TARGET);
+    assert_eq!(rig.olmra.state().mode, Mode::Target.code());
     assert!(
         rig.olmra.obstacles().len() > 100,
         "obstacles present: {}",
         rig.olmra.obstacles().len()
     );
     // Stop, rejected commands, malformed frames, emergency stop, reset.
-    let c = rig.command(base_cmd::STOP);
+    let c = rig.command(BaseCmdKind::Stop.code());
     rig.send(c);
     rig.steps(20);
     let c = rig.velocity(f64::NAN, 0.0);
@@ -428,18 +427,18 @@ fn base_in_every_mode(rig: &mut IoxBase, scan: &LaserScan) {
         let _ = rig.card.bus.send(&f);
     }
     rig.steps(5);
-    let c = rig.command(base_cmd::ESTOP);
+    let c = rig.command(BaseCmdKind::Estop.code());
     rig.send(c);
     for _ in 0..100 {
         let c = rig.velocity(0.2, 0.0);
         rig.send(c);
         rig.step();
     }
-    assert_eq!(rig.olmra.state().mode, mode::ESTOP);
-    let c = rig.command(base_cmd::RESET);
+    assert_eq!(rig.olmra.state().mode, Mode::Estop.code());
+    let c = rig.command(BaseCmdKind::Reset.code());
     rig.send(c);
     rig.steps(20);
-    assert_eq!(rig.olmra.state().mode, mode::STOPPED);
+    assert_eq!(rig.olmra.state().mode, Mode::Stopped.code());
 }
 
 fn arm_in_every_mode(rig: &mut IoxArm, kb: &KnowledgeBase) {
@@ -454,7 +453,7 @@ fn arm_in_every_mode(rig: &mut IoxArm, kb: &KnowledgeBase) {
     }
     assert_eq!(
         rig.olara.state().mode,
-        mode::DIRECT,
+        Mode::Direct.code(),
         "{:?}",
         rig.olara.state()
     );
@@ -465,14 +464,14 @@ fn arm_in_every_mode(rig: &mut IoxArm, kb: &KnowledgeBase) {
     );
     rig.send(c);
     renewing(rig, c, 300);
-    assert_eq!(rig.olara.state().mode, mode::TARGET);
+    assert_eq!(rig.olara.state().mode, Mode::Target.code());
     // Retarget mid-motion (a new Ruckig plan inside the cycle).
     let c = rig.target(l.q_min, [0.0; ARM_JOINTS]);
     rig.send(c);
     renewing(rig, c, 300);
-    let c = rig.command(arm_cmd::GRIPPER_CLOSE);
+    let c = rig.command(ArmCmdKind::GripperClose.code());
     rig.send(c);
-    let c = rig.command(arm_cmd::STOP);
+    let c = rig.command(ArmCmdKind::Stop.code());
     rig.send(c);
     rig.steps(20);
     let c = rig.target([f64::NAN; ARM_JOINTS], [0.0; ARM_JOINTS]);
@@ -481,25 +480,25 @@ fn arm_in_every_mode(rig: &mut IoxArm, kb: &KnowledgeBase) {
         let _ = rig.cards.bus.send(&f);
     }
     rig.steps(5);
-    let c = rig.command(arm_cmd::ESTOP);
+    let c = rig.command(ArmCmdKind::Estop.code());
     rig.send(c);
     for _ in 0..100 {
         let c = rig.velocity([0.1; ARM_JOINTS]);
         rig.send(c);
         rig.step();
     }
-    assert_eq!(rig.olara.state().mode, mode::ESTOP);
-    let c = rig.command(arm_cmd::RESET);
+    assert_eq!(rig.olara.state().mode, Mode::Estop.code());
+    let c = rig.command(ArmCmdKind::Reset.code());
     rig.send(c);
     rig.steps(20);
-    assert_eq!(rig.olara.state().mode, mode::STOPPED);
+    assert_eq!(rig.olara.state().mode, Mode::Stopped.code());
 }
 
 /// Runs `n` cycles renewing the target's lease every 25 cycles (50 ms), as PLARA does.
 fn renewing(rig: &mut IoxArm, target: ArmCommand, n: usize) {
     for i in 0..n {
         if i % 25 == 24 {
-            let header = rig.command(arm_cmd::TARGET).header;
+            let header = rig.command(ArmCmdKind::Target.code()).header;
             rig.send(ArmCommand { header, ..target });
         }
         rig.step();
@@ -578,7 +577,7 @@ fn the_rt_thread_never_reaches_the_system_heap_with_iceoryx2_io() {
             }
             black_box(services::take_newest(&state_sniffer));
         }
-        assert_eq!(base.olmra.state().mode, mode::DIRECT);
+        assert_eq!(base.olmra.state().mode, Mode::Direct.code());
         arm_in_every_mode(&mut arm, &kb);
         base.olmra.shutdown(&mut base.bus);
         arm.olara.shutdown(&mut arm.bus);

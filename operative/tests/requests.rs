@@ -5,10 +5,8 @@
 mod common;
 
 use common::{ArmRig, BaseRig};
-use rt_core::frames::{
-    ARM_JOINTS, ArmCommand, BaseCommand, Report, agent, arm_cmd, base_cmd, detail, mode, outcome,
-    status,
-};
+use rt_core::frames::{ARM_JOINTS, ArmCommand, BaseCommand, Report, agent, status};
+use rt_core::requests::{ArmCmdKind, BaseCmdKind, Detail, Mode, Outcome};
 
 const MS: u64 = 1_000_000;
 
@@ -16,7 +14,7 @@ fn base_target(rig: &mut BaseRig, target: [f64; 3], id: u64) -> BaseCommand {
     BaseCommand {
         target,
         request_id: id,
-        ..rig.command(base_cmd::TARGET)
+        ..rig.command(BaseCmdKind::Target.code())
     }
 }
 
@@ -43,16 +41,19 @@ fn a_renewed_base_target_ends_with_one_done_report() {
     let r = one_report(rig.io.reports().take(), 11);
     assert_eq!(
         (r.outcome, r.detail),
-        (outcome::DONE, detail::NONE),
+        (Outcome::Done.code(), Detail::None.code()),
         "{r:?}"
     );
-    assert_eq!((r.requester, r.kind), (agent::PLMRA, base_cmd::TARGET));
+    assert_eq!(
+        (r.requester, r.kind),
+        (agent::PLMRA, BaseCmdKind::Target.code())
+    );
     assert_eq!(r.header.sender, agent::OLMRA);
     let s = *rig.io.state();
     assert_eq!([r.result[0], r.result[1], r.result[2]], [s.x, s.y, s.theta]);
     assert!(r.error <= rig.kb.navigation.position_tolerance, "{r:?}");
     assert!(r.elapsed > 0.5, "{r:?}");
-    assert_eq!(s.mode, mode::TARGET, "holds the reached target");
+    assert_eq!(s.mode, Mode::Target.code(), "holds the reached target");
 }
 
 #[test]
@@ -75,7 +76,7 @@ fn a_base_target_whose_requester_dies_stops_within_the_lease() {
     for _ in 0..(2e9 / rig.period as f64) as usize {
         rig.step();
         let s = rig.io.state();
-        if s.mode == mode::STOPPED {
+        if s.mode == Mode::Stopped.code() {
             stopped_at = Some(s.header.stamp_ns);
             assert_eq!(
                 (s.cmd_right, s.cmd_left),
@@ -95,20 +96,20 @@ fn a_base_target_whose_requester_dies_stops_within_the_lease() {
     let r = one_report(rig.io.reports().take(), 12);
     assert_eq!(
         (r.outcome, r.detail),
-        (outcome::ABORTED, detail::LEASE_EXPIRED)
+        (Outcome::Aborted.code(), Detail::LeaseExpired.code())
     );
     // A late renewal of the ended request does not start it again.
     rig.send(t);
     rig.renew = None;
     rig.steps(20);
-    assert_eq!(rig.io.state().mode, mode::STOPPED);
+    assert_eq!(rig.io.state().mode, Mode::Stopped.code());
     assert_eq!(rig.io.state().cmd_right, 0.0);
     // A new request moves again and clears the flag.
     let t2 = base_target(&mut rig, [5.0, 0.0, 0.0], 13);
     rig.send(t2);
     rig.steps(40);
     let s = rig.io.state();
-    assert_eq!(s.mode, mode::TARGET);
+    assert_eq!(s.mode, Mode::Target.code());
     assert_eq!(s.flags & status::LEASE_EXPIRED, 0);
 }
 
@@ -122,10 +123,13 @@ fn base_deadline_rejection_and_supersession_each_report_once() {
     rig.send(t);
     rig.steps((1e9 / rig.period as f64) as usize);
     let s = *rig.io.state();
-    assert_eq!(s.mode, mode::STOPPED);
+    assert_eq!(s.mode, Mode::Stopped.code());
     assert_eq!((s.cmd_right, s.cmd_left), (0.0, 0.0));
     let r = one_report(rig.io.reports().take(), 21);
-    assert_eq!((r.outcome, r.detail), (outcome::TIMEOUT, detail::DEADLINE));
+    assert_eq!(
+        (r.outcome, r.detail),
+        (Outcome::Timeout.code(), Detail::Deadline.code())
+    );
     // A refused request reports REJECTED once, however often it is sent.
     for _ in 0..3 {
         let bad = base_target(&mut rig, [f64::NAN, 0.0, 0.0], 22);
@@ -135,7 +139,7 @@ fn base_deadline_rejection_and_supersession_each_report_once() {
     let r = one_report(rig.io.reports().take(), 22);
     assert_eq!(
         (r.outcome, r.detail),
-        (outcome::REJECTED, detail::NOT_FINITE)
+        (Outcome::Rejected.code(), Detail::NotFinite.code())
     );
     // A new request supersedes the running one; STOP aborts the new one.
     let a = base_target(&mut rig, [3.0, 0.0, 0.0], 23);
@@ -144,17 +148,20 @@ fn base_deadline_rejection_and_supersession_each_report_once() {
     let b = base_target(&mut rig, [0.0, 3.0, 0.0], 24);
     rig.send(b);
     rig.steps(20);
-    let stop = rig.command(base_cmd::STOP);
+    let stop = rig.command(BaseCmdKind::Stop.code());
     rig.send(stop);
     rig.steps(5);
     let reports = rig.io.reports().take();
     let r = one_report(reports.clone(), 23);
     assert_eq!(
         (r.outcome, r.detail),
-        (outcome::ABORTED, detail::SUPERSEDED)
+        (Outcome::Aborted.code(), Detail::Superseded.code())
     );
     let r = one_report(reports, 24);
-    assert_eq!((r.outcome, r.detail), (outcome::ABORTED, detail::STOPPED));
+    assert_eq!(
+        (r.outcome, r.detail),
+        (Outcome::Aborted.code(), Detail::Stopped.code())
+    );
 }
 
 fn arm_target(rig: &mut ArmRig, q: [f64; ARM_JOINTS], id: u64) -> ArmCommand {
@@ -179,7 +186,7 @@ fn an_arm_target_reports_done_with_the_joints_and_holds_when_its_lease_expires()
     }
     rig.steps(50);
     let r = one_report(rig.io.reports().take(), 31);
-    assert_eq!(r.outcome, outcome::DONE, "{r:?}");
+    assert_eq!(r.outcome, Outcome::Done.code(), "{r:?}");
     assert_eq!(r.result, rig.io.state().q);
     assert!(r.error < rt_core::requests::ARM_REACHED_TOLERANCE);
 
@@ -191,7 +198,7 @@ fn an_arm_target_reports_done_with_the_joints_and_holds_when_its_lease_expires()
     rig.renew = None;
     rig.steps((1.5e9 / rig.period as f64) as usize);
     let s = *rig.io.state();
-    assert_eq!(s.mode, mode::STOPPED, "{s:?}");
+    assert_eq!(s.mode, Mode::Stopped.code(), "{s:?}");
     assert_ne!(s.flags & status::LEASE_EXPIRED, 0);
     assert!(s.qd_cmd.iter().all(|v| *v == 0.0), "held: {s:?}");
     assert!(
@@ -201,7 +208,7 @@ fn an_arm_target_reports_done_with_the_joints_and_holds_when_its_lease_expires()
     let r = one_report(rig.io.reports().take(), 32);
     assert_eq!(
         (r.outcome, r.detail),
-        (outcome::ABORTED, detail::LEASE_EXPIRED)
+        (Outcome::Aborted.code(), Detail::LeaseExpired.code())
     );
 }
 
@@ -217,10 +224,10 @@ fn an_arm_target_outside_the_limits_is_rejected_with_a_report() {
     let r = one_report(rig.io.reports().take(), 41);
     assert_eq!(
         (r.outcome, r.detail),
-        (outcome::REJECTED, detail::OUT_OF_RANGE)
+        (Outcome::Rejected.code(), Detail::OutOfRange.code())
     );
-    assert_ne!(rig.io.state().mode, mode::TARGET);
-    let g = rig.command(arm_cmd::GRIPPER_CLOSE);
+    assert_ne!(rig.io.state().mode, Mode::Target.code());
+    let g = rig.command(ArmCmdKind::GripperClose.code());
     rig.send(g);
     rig.steps(5);
     assert!(

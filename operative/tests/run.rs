@@ -7,8 +7,8 @@ use rt_core::can::map::{self, Message};
 use rt_core::can::trace::read_trace;
 use rt_core::config::EMBEDDED_ROBUTER;
 use rt_core::cycle::RtSettings;
-use rt_core::frames::mode;
 use rt_core::odometry::Pose2;
+use rt_core::requests::Mode;
 use rt_core::services::{self, ArmStateTopic, BaseStateTopic, BaseStatusTopic};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -153,7 +153,7 @@ fn short_run(
             states += 1;
         }
         while let Ok(Some(s)) = status.receive() {
-            assert_eq!(s.mode, mode::IDLE);
+            assert_eq!(s.mode, Mode::Idle.code());
             assert!(s.bus_load > 0.0 && s.period_ns == 5_000_000, "{:?}", *s);
             statuses += 1;
         }

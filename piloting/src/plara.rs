@@ -26,15 +26,14 @@ use nalgebra::{Matrix4, Vector3, Vector4};
 use rt_core::config::KnowledgeBase;
 use rt_core::cycle::now_ns;
 use rt_core::frames::{
-    ARM_JOINTS, ArmCommand, ArmState, BaseState, Header, Report, Request, arm_cmd, detail,
-    frame_ref, gripper, outcome, request, request_option,
+    ARM_JOINTS, ArmCommand, ArmState, BaseState, Header, Report, Request, gripper, request_option,
 };
 use rt_core::kinematics::ik::IkError;
 use rt_core::kinematics::{Ulm, frame_in_absolute, manipulator_transform, position, rigid_inverse};
 use rt_core::odometry::Pose2;
 use rt_core::requests::{
-    Client, IdSource, Lease, PEER_TIMEOUT_NS, REPORT_GRACE_NS, Server, check_request, report_for,
-    report_from,
+    ArmCmdKind, Client, Detail, FrameRef, IdSource, Lease, Outcome, PEER_TIMEOUT_NS,
+    REPORT_GRACE_NS, RequestKind, Server, check_request, relayed, report_for, report_from,
 };
 use rt_core::services::{
     self, ArmCommandTopic, ArmReportTopic, ArmStateTopic, BaseStateTopic, Ipc, PlaraReportTopic,
@@ -207,28 +206,28 @@ impl Plara {
     pub fn shutdown(&mut self) {
         if let Some(job) = self.job.take() {
             let now = now_ns();
-            self.send_arm(now, arm_cmd::STOP);
-            self.end(now, &job, outcome::ABORTED, detail::STOPPED);
+            self.send_arm(now, ArmCmdKind::Stop);
+            self.end(now, &job, Outcome::Aborted, Detail::Stopped);
         }
     }
 
-    fn send_arm(&mut self, now: u64, kind: u32) {
+    fn send_arm(&mut self, now: u64, kind: ArmCmdKind) {
         self.seq += 1;
         let cmd = ArmCommand {
             header: Header::new(self.sender(), self.seq, now),
-            kind,
+            kind: kind.code(),
             ..ArmCommand::default()
         };
         let _ = services::publish(&self.arm_cmd, cmd);
     }
 
-    fn refuse(&mut self, now: u64, req: &Request, outcome: u32, why: u32) {
+    fn refuse(&mut self, now: u64, req: &Request, outcome: Outcome, why: Detail) {
         let r = report_for(req, outcome, why, [0.0; 6], 0.0, 0.0);
         self.server.report(now, r);
     }
 
     /// Reports the end of `job` with the measured result.
-    fn end(&mut self, now: u64, job: &Job, outcome: u32, why: u32) {
+    fn end(&mut self, now: u64, job: &Job, outcome: Outcome, why: Detail) {
         let elapsed = now.saturating_sub(job.accepted_ns) as f64 * 1e-9;
         let (result, error) = self.result(job);
         let r = report_for(&job.req, outcome, why, result, error, elapsed);
@@ -265,49 +264,44 @@ impl Plara {
     }
 
     fn request(&mut self, now: u64, req: Request) {
-        let served = matches!(
-            req.kind,
-            request::MOVE_GRIPPER_POINT
-                | request::MOVE_GRIPPER_POSE
-                | request::MOVE_JOINTS
-                | request::GRIPPER_OPEN
-                | request::GRIPPER_CLOSE
-                | request::CANCEL
-        );
-        let ok = check_request(&req, now).and(if served {
-            Ok(())
-        } else {
-            Err(detail::UNKNOWN_KIND)
+        let checked = check_request(&req, now).and_then(|(kind, frame)| match kind {
+            RequestKind::MoveGripperPoint
+            | RequestKind::MoveGripperPose
+            | RequestKind::MoveJoints
+            | RequestKind::GripperOpen
+            | RequestKind::GripperClose
+            | RequestKind::Cancel => Ok((kind, frame)),
+            _ => Err(Detail::UnknownKind),
         });
-        if let Err(why) = ok {
-            return self.refuse(now, &req, outcome::REJECTED, why);
-        }
-        if req.kind == request::CANCEL {
+        let (kind, frame) = match checked {
+            Ok(k) => k,
+            Err(why) => return self.refuse(now, &req, Outcome::Rejected, why),
+        };
+        if kind == RequestKind::Cancel {
             let id = req.target[0] as u64;
             return match self.job.take() {
                 Some(job) if job.req.id == id => {
                     self.stop_job(now, &job);
-                    self.end(now, &job, outcome::ABORTED, detail::CANCELLED);
-                    self.refuse(now, &req, outcome::DONE, detail::NONE);
+                    self.end(now, &job, Outcome::Aborted, Detail::Cancelled);
+                    self.refuse(now, &req, Outcome::Done, Detail::None);
                 }
                 other => {
                     self.job = other;
-                    self.refuse(now, &req, outcome::REJECTED, detail::OUT_OF_RANGE);
+                    self.refuse(now, &req, Outcome::Rejected, Detail::OutOfRange);
                 }
             };
         }
         if !self.arm_present(now) {
-            return self.refuse(now, &req, outcome::REJECTED, detail::PEER_MISSING);
+            return self.refuse(now, &req, Outcome::Rejected, Detail::PeerMissing);
         }
-        let to_absolute =
-            frame_in_absolute(&self.kb.base, &self.kb.arm, req.frame, self.base_pose());
+        let to_absolute = frame_in_absolute(&self.kb.base, &self.kb.arm, frame, self.base_pose());
         let goal = match self.goal(&req, &to_absolute) {
             Ok(g) => g,
-            Err(why) => return self.refuse(now, &req, outcome::REJECTED, why),
+            Err(why) => return self.refuse(now, &req, Outcome::Rejected, why),
         };
         if let Some(old) = self.job.take() {
             self.stop_job(now, &old);
-            self.end(now, &old, outcome::ABORTED, detail::SUPERSEDED);
+            self.end(now, &old, Outcome::Aborted, Detail::Superseded);
         }
         let mut job = Job {
             req,
@@ -323,10 +317,10 @@ impl Plara {
         };
         match goal {
             Goal::Gripper => {
-                let (kind, want) = if req.kind == request::GRIPPER_OPEN {
-                    (arm_cmd::GRIPPER_OPEN, gripper::OPEN)
+                let (kind, want) = if req.kind == RequestKind::GripperOpen {
+                    (ArmCmdKind::GripperOpen, gripper::OPEN)
                 } else {
-                    (arm_cmd::GRIPPER_CLOSE, gripper::CLOSED)
+                    (ArmCmdKind::GripperClose, gripper::CLOSED)
                 };
                 self.send_arm(now, kind);
                 job.phase = Phase::Gripper {
@@ -340,20 +334,20 @@ impl Plara {
     }
 
     /// The request's goal, Cartesian ones in R_A; a detail code when it is malformed.
-    fn goal(&self, req: &Request, to_a: &Matrix4<f64>) -> Result<Goal, u32> {
-        Ok(match req.kind {
-            request::MOVE_GRIPPER_POINT => {
+    fn goal(&self, req: &Request, to_a: &Matrix4<f64>) -> Result<Goal, Detail> {
+        Ok(match RequestKind::try_from(req.kind) {
+            Ok(RequestKind::MoveGripperPoint) => {
                 let p = Vector4::new(req.target[0], req.target[1], req.target[2], 1.0);
                 Goal::Point((to_a * p).xyz())
             }
-            request::MOVE_GRIPPER_POSE => {
+            Ok(RequestKind::MoveGripperPose) => {
                 let t = Matrix4::from_row_slice(&req.target);
                 if let Err(IkError::NotRigid) = self.ulm.ikm(&t, &[0.0; ARM_JOINTS]) {
-                    return Err(detail::NOT_RIGID);
+                    return Err(Detail::NotRigid);
                 }
                 Goal::Pose(to_a * t)
             }
-            request::MOVE_JOINTS => {
+            Ok(RequestKind::MoveJoints) => {
                 let mut q = [0.0; ARM_JOINTS];
                 q.copy_from_slice(&req.target[..ARM_JOINTS]);
                 Goal::Joints(q)
@@ -394,7 +388,7 @@ impl Plara {
                     [0.0; ARM_JOINTS]
                 };
                 let cmd = ArmCommand {
-                    kind: arm_cmd::TARGET,
+                    kind: ArmCmdKind::Target.code(),
                     q,
                     v_max,
                     request_id: op_id,
@@ -411,9 +405,9 @@ impl Plara {
                 let cartesian = matches!(job.goal, Goal::Point(_) | Goal::Pose(_));
                 let may_move = job.req.options & request_option::ALLOW_BASE_MOVE != 0;
                 let (o, why) = ik_failure(e);
-                if cartesian && may_move && !job.base_moved && o != outcome::REJECTED {
+                if cartesian && may_move && !job.base_moved && o != Outcome::Rejected {
                     if !self.plmra.present(now) {
-                        return self.end(now, &job, o, detail::PEER_MISSING);
+                        return self.end(now, &job, o, Detail::PeerMissing);
                     }
                     let p = match job.goal {
                         Goal::Point(p) => p,
@@ -426,8 +420,8 @@ impl Plara {
                         header: Header::new(self.sender(), self.seq, now),
                         id,
                         deadline_ns: job.req.deadline_ns,
-                        kind: request::PLACE_BASE,
-                        frame: frame_ref::ABSOLUTE,
+                        kind: RequestKind::PlaceBase.code(),
+                        frame: FrameRef::Absolute.code(),
                         target: [
                             p.x, p.y, p.z, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
                             0.0, 0.0,
@@ -453,7 +447,7 @@ impl Plara {
     /// Stops what a job moves (superseded, cancelled, shut down).
     fn stop_job(&mut self, now: u64, job: &Job) {
         match job.phase {
-            Phase::Arm { .. } | Phase::Gripper { .. } => self.send_arm(now, arm_cmd::STOP),
+            Phase::Arm { .. } | Phase::Gripper { .. } => self.send_arm(now, ArmCmdKind::Stop),
             Phase::BaseSettle { .. } => {}
             Phase::Base { id } => {
                 self.seq += 1;
@@ -464,7 +458,7 @@ impl Plara {
                     header: Header::new(self.sender(), self.seq, now),
                     id: self.ids.next_id(),
                     deadline_ns: now + 1_000_000_000,
-                    kind: request::CANCEL,
+                    kind: RequestKind::Cancel.code(),
                     target,
                     ..Request::default()
                 });
@@ -478,7 +472,7 @@ impl Plara {
         };
         let sender = self.sender();
         if !self.arm_present(now) {
-            return self.end(now, &job, outcome::ABORTED, detail::PEER_MISSING);
+            return self.end(now, &job, Outcome::Aborted, Detail::PeerMissing);
         }
         let overdue = now > job.req.deadline_ns.saturating_add(REPORT_GRACE_NS);
         match &mut job.phase {
@@ -489,11 +483,14 @@ impl Plara {
                 if settle_since.is_none() {
                     target.renew(now, sender, &mut self.seq, &self.arm_cmd);
                     match report_from(&self.arm_report, sender, target.request_id()) {
-                        Some(op) if op.outcome == outcome::DONE => *settle_since = Some(now),
-                        Some(op) => return self.end(now, &job, op.outcome, op.detail),
+                        Some(op) if op.outcome == Outcome::Done => *settle_since = Some(now),
+                        Some(op) => {
+                            let (o, d) = relayed(&op);
+                            return self.end(now, &job, o, d);
+                        }
                         None if overdue => {
-                            self.send_arm(now, arm_cmd::STOP);
-                            return self.end(now, &job, outcome::TIMEOUT, detail::DEADLINE);
+                            self.send_arm(now, ArmCmdKind::Stop);
+                            return self.end(now, &job, Outcome::Timeout, Detail::Deadline);
                         }
                         None => {}
                     }
@@ -505,7 +502,7 @@ impl Plara {
                         _ => POSITION_TOLERANCE,
                     };
                     if error <= tolerance {
-                        return self.end(now, &job, outcome::DONE, detail::NONE);
+                        return self.end(now, &job, Outcome::Done, Detail::None);
                     }
                     let still = self
                         .arm_state()
@@ -523,14 +520,14 @@ impl Plara {
                         return self.plan(now, job);
                     }
                     if now.saturating_sub(since) > SETTLE_TIME_NS {
-                        return self.end(now, &job, outcome::DONE, detail::INACCURATE);
+                        return self.end(now, &job, Outcome::Done, Detail::Inaccurate);
                     }
                 }
             }
             Phase::Base { id } => {
                 let id = *id;
                 match self.plmra.report_for(sender, id) {
-                    Some(r) if r.outcome == outcome::DONE => {
+                    Some(r) if r.outcome == Outcome::Done => {
                         // Solved again from the new base pose once it is at rest.
                         job.base_moved = true;
                         job.phase = Phase::BaseSettle {
@@ -539,18 +536,19 @@ impl Plara {
                         };
                     }
                     Some(r) => {
-                        let why = if r.detail == detail::NONE {
-                            detail::BASE_FAILED
+                        let (o, d) = relayed(&r);
+                        let why = if d == Detail::None {
+                            Detail::BaseFailed
                         } else {
-                            r.detail
+                            d
                         };
-                        return self.end(now, &job, r.outcome, why);
+                        return self.end(now, &job, o, why);
                     }
                     None if overdue || !self.plmra.present(now) => {
                         let o = if overdue {
-                            (outcome::TIMEOUT, detail::DEADLINE)
+                            (Outcome::Timeout, Detail::Deadline)
                         } else {
-                            (outcome::ABORTED, detail::PEER_MISSING)
+                            (Outcome::Aborted, Detail::PeerMissing)
                         };
                         self.stop_job(now, &job);
                         return self.end(now, &job, o.0, o.1);
@@ -575,18 +573,18 @@ impl Plara {
             Phase::Gripper { want, last_sent_ns } => {
                 let state = self.arm_state().map_or(gripper::UNKNOWN, |a| a.gripper);
                 if state == *want {
-                    return self.end(now, &job, outcome::DONE, detail::NONE);
+                    return self.end(now, &job, Outcome::Done, Detail::None);
                 }
                 if now > job.req.deadline_ns {
-                    self.send_arm(now, arm_cmd::STOP);
-                    return self.end(now, &job, outcome::TIMEOUT, detail::DEADLINE);
+                    self.send_arm(now, ArmCmdKind::Stop);
+                    return self.end(now, &job, Outcome::Timeout, Detail::Deadline);
                 }
                 if now.saturating_sub(*last_sent_ns) > GRIPPER_RESEND_NS {
                     *last_sent_ns = now;
                     let kind = if *want == gripper::OPEN {
-                        arm_cmd::GRIPPER_OPEN
+                        ArmCmdKind::GripperOpen
                     } else {
-                        arm_cmd::GRIPPER_CLOSE
+                        ArmCmdKind::GripperClose
                     };
                     self.send_arm(now, kind);
                 }
@@ -597,11 +595,11 @@ impl Plara {
 }
 
 /// The outcome and detail of an IKM failure.
-pub fn ik_failure(e: IkError) -> (u32, u32) {
+pub fn ik_failure(e: IkError) -> (Outcome, Detail) {
     match e {
-        IkError::NonFinite => (outcome::REJECTED, detail::NOT_FINITE),
-        IkError::NotRigid => (outcome::REJECTED, detail::NOT_RIGID),
-        IkError::OutOfReach => (outcome::UNREACHABLE, detail::OUT_OF_REACH),
-        IkError::OutsideJointLimits => (outcome::LIMIT, detail::OUT_OF_RANGE),
+        IkError::NonFinite => (Outcome::Rejected, Detail::NotFinite),
+        IkError::NotRigid => (Outcome::Rejected, Detail::NotRigid),
+        IkError::OutOfReach => (Outcome::Unreachable, Detail::OutOfReach),
+        IkError::OutsideJointLimits => (Outcome::Limit, Detail::OutOfRange),
     }
 }

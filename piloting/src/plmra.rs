@@ -27,13 +27,12 @@ use rt_core::config::KnowledgeBase;
 use rt_core::cycle::now_ns;
 use rt_core::frames::{
     ARM_JOINTS, ArmState, BaseCommand, BaseState, Header, LaserScan, Report, Request, SonarRing,
-    base_cmd, detail, frame_ref, outcome, request,
 };
 use rt_core::kinematics::{Ulm, base_transform, frame_in_absolute, rigid_inverse};
 use rt_core::odometry::Pose2;
 use rt_core::requests::{
-    IdSource, Lease, PEER_TIMEOUT_NS, REPORT_GRACE_NS, Server, check_request, report_for,
-    report_from,
+    BaseCmdKind, Detail, FrameRef, IdSource, Lease, Outcome, PEER_TIMEOUT_NS, REPORT_GRACE_NS,
+    RequestKind, Server, check_request, relayed, report_for, report_from,
 };
 use rt_core::services::{
     self, ArmStateTopic, BaseCommandTopic, BaseReportTopic, BaseStateTopic, Ipc, LaserTopic,
@@ -115,7 +114,7 @@ impl Plmra {
     /// The base frame R_B expressed in another frame (paper §6.3, "position of the base
     /// in any frame"): ᴬT_B for `ABSOLUTE` (eq. 9, from odometry), the identity for
     /// `BASE`, ᴹT_B = (ᴮT_M)⁻¹ for `MANIPULATOR` (eq. 10).
-    pub fn base_frame_in(&self, frame: u32) -> Option<Matrix4<f64>> {
+    pub fn base_frame_in(&self, frame: FrameRef) -> Option<Matrix4<f64>> {
         let pose = self.pose()?;
         let a_t_f = frame_in_absolute(&self.kb.base, &self.kb.arm, frame, pose);
         Some(rigid_inverse(&a_t_f) * base_transform(&self.kb.base, pose))
@@ -161,12 +160,12 @@ impl Plmra {
         if let Some(job) = self.job.take() {
             let now = now_ns();
             self.stop_base(now);
-            let r = self.report(&job, now, outcome::ABORTED, detail::STOPPED);
+            let r = self.report(&job, now, Outcome::Aborted, Detail::Stopped);
             self.server.report(now, r);
         }
     }
 
-    fn report(&self, job: &Job, now: u64, outcome: u32, why: u32) -> Report {
+    fn report(&self, job: &Job, now: u64, outcome: Outcome, why: Detail) -> Report {
         self.pose_report(&job.req, job.accepted_ns, job.goal, now, outcome, why)
     }
 
@@ -177,8 +176,8 @@ impl Plmra {
         accepted_ns: u64,
         goal: Pose2,
         now: u64,
-        outcome: u32,
-        why: u32,
+        outcome: Outcome,
+        why: Detail,
     ) -> Report {
         let (result, error) = match self.pose() {
             Some(p) => (
@@ -191,57 +190,55 @@ impl Plmra {
         report_for(req, outcome, why, result, error, elapsed)
     }
 
-    fn refuse(&mut self, now: u64, req: &Request, outcome: u32, why: u32) {
+    fn refuse(&mut self, now: u64, req: &Request, outcome: Outcome, why: Detail) {
         self.server
             .report(now, report_for(req, outcome, why, [0.0; 6], 0.0, 0.0));
     }
 
     fn request(&mut self, now: u64, req: Request) {
-        let served = matches!(
-            req.kind,
-            request::PLACE_BASE | request::MOVE_BASE | request::CANCEL
-        );
-        let ok = check_request(&req, now).and(if served {
-            Ok(())
-        } else {
-            Err(detail::UNKNOWN_KIND)
+        let checked = check_request(&req, now).and_then(|(kind, frame)| match kind {
+            RequestKind::PlaceBase | RequestKind::MoveBase | RequestKind::Cancel => {
+                Ok((kind, frame))
+            }
+            _ => Err(Detail::UnknownKind),
         });
-        if let Err(why) = ok {
-            return self.refuse(now, &req, outcome::REJECTED, why);
-        }
-        if req.kind == request::CANCEL {
+        let (kind, frame) = match checked {
+            Ok(k) => k,
+            Err(why) => return self.refuse(now, &req, Outcome::Rejected, why),
+        };
+        if kind == RequestKind::Cancel {
             let id = req.target[0] as u64;
             return match self.job.take() {
                 Some(job) if job.req.id == id => {
                     self.stop_base(now);
-                    let r = self.report(&job, now, outcome::ABORTED, detail::CANCELLED);
+                    let r = self.report(&job, now, Outcome::Aborted, Detail::Cancelled);
                     self.server.report(now, r);
-                    self.refuse(now, &req, outcome::DONE, detail::NONE);
+                    self.refuse(now, &req, Outcome::Done, Detail::None);
                 }
                 other => {
                     self.job = other;
-                    self.refuse(now, &req, outcome::REJECTED, detail::OUT_OF_RANGE);
+                    self.refuse(now, &req, Outcome::Rejected, Detail::OutOfRange);
                 }
             };
         }
         let Some(pose) = self.pose().filter(|_| self.base_present(now)) else {
-            return self.refuse(now, &req, outcome::REJECTED, detail::PEER_MISSING);
+            return self.refuse(now, &req, Outcome::Rejected, Detail::PeerMissing);
         };
         if let Some(old) = self.job.take() {
-            let r = self.report(&old, now, outcome::ABORTED, detail::SUPERSEDED);
+            let r = self.report(&old, now, Outcome::Aborted, Detail::Superseded);
             self.server.report(now, r);
         }
-        let goal = match req.kind {
-            request::MOVE_BASE => match self.absolute_pose(&req, pose) {
+        let goal = match kind {
+            RequestKind::MoveBase => match self.absolute_pose(&req, frame, pose) {
                 Some(g) => g,
-                None => return self.refuse(now, &req, outcome::REJECTED, detail::OUT_OF_RANGE),
+                None => return self.refuse(now, &req, Outcome::Rejected, Detail::OutOfRange),
             },
             _ => {
-                let p = self.absolute_point(&req, pose);
+                let p = self.absolute_point(&req, frame, pose);
                 let here = point_in_manipulator_frame(&self.kb, pose, &p);
                 if reachable_with_margin(&self.ulm, &here, self.params.margin) {
                     // Already placed: DONE without motion.
-                    let r = self.pose_report(&req, now, pose, now, outcome::DONE, detail::NONE);
+                    let r = self.pose_report(&req, now, pose, now, Outcome::Done, Detail::None);
                     return self.server.report(now, r);
                 }
                 let grid = self.perception.grid();
@@ -271,7 +268,7 @@ impl Plmra {
         let op_id = self.ids.next_id();
         let cmd = BaseCommand {
             header: Header::default(),
-            kind: base_cmd::TARGET,
+            kind: BaseCmdKind::Target.code(),
             target: [goal.x, goal.y, goal.theta],
             max_speed: if req.speed > 0.0 {
                 req.speed * self.kb.navigation.v_max
@@ -291,17 +288,17 @@ impl Plmra {
     }
 
     /// The request's point in R_A (BASE and MANIPULATOR frames: at the current pose).
-    fn absolute_point(&self, req: &Request, pose: Pose2) -> Vector3<f64> {
+    fn absolute_point(&self, req: &Request, frame: FrameRef, pose: Pose2) -> Vector3<f64> {
         let p = Vector4::new(req.target[0], req.target[1], req.target[2], 1.0);
-        (frame_in_absolute(&self.kb.base, &self.kb.arm, req.frame, pose) * p).xyz()
+        (frame_in_absolute(&self.kb.base, &self.kb.arm, frame, pose) * p).xyz()
     }
 
     /// A MOVE_BASE goal in R_A (R_B: relative to the current pose; R_M is refused).
-    fn absolute_pose(&self, req: &Request, pose: Pose2) -> Option<Pose2> {
+    fn absolute_pose(&self, req: &Request, frame: FrameRef, pose: Pose2) -> Option<Pose2> {
         let [x, y, theta] = [req.target[0], req.target[1], req.target[2]];
-        match req.frame {
-            frame_ref::ABSOLUTE => Some(Pose2 { x, y, theta }),
-            frame_ref::BASE => {
+        match frame {
+            FrameRef::Absolute => Some(Pose2 { x, y, theta }),
+            FrameRef::Base => {
                 let (s, c) = pose.theta.sin_cos();
                 Some(Pose2 {
                     x: pose.x + c * x - s * y,
@@ -317,7 +314,7 @@ impl Plmra {
         self.seq += 1;
         let cmd = BaseCommand {
             header: Header::new(self.sender(), self.seq, now),
-            kind: base_cmd::STOP,
+            kind: BaseCmdKind::Stop.code(),
             ..BaseCommand::default()
         };
         let _ = services::publish(&self.base_cmd, cmd);
@@ -330,11 +327,11 @@ impl Plmra {
         let sender = self.sender();
         job.drive.renew(now, sender, &mut self.seq, &self.base_cmd);
         let ended = match report_from(&self.base_report, sender, job.drive.request_id()) {
-            Some(op) => Some((op.outcome, op.detail)),
-            None if !self.base_present(now) => Some((outcome::ABORTED, detail::PEER_MISSING)),
+            Some(op) => Some(relayed(&op)),
+            None if !self.base_present(now) => Some((Outcome::Aborted, Detail::PeerMissing)),
             None if now > job.req.deadline_ns.saturating_add(REPORT_GRACE_NS) => {
                 self.stop_base(now);
-                Some((outcome::TIMEOUT, detail::DEADLINE))
+                Some((Outcome::Timeout, Detail::Deadline))
             }
             None => None,
         };
@@ -349,11 +346,11 @@ impl Plmra {
 }
 
 /// The outcome and detail of a failed placement.
-pub fn placement_failure(e: &PlacementError) -> (u32, u32) {
+pub fn placement_failure(e: &PlacementError) -> (Outcome, Detail) {
     match e {
-        PlacementError::NonFinite => (outcome::REJECTED, detail::NOT_FINITE),
-        PlacementError::OutsideHeightRange { .. } => (outcome::UNREACHABLE, detail::HEIGHT),
-        PlacementError::NoFreePlacement { .. } => (outcome::OBSTACLE, detail::NO_FREE_PLACEMENT),
-        PlacementError::NoMargin => (outcome::UNREACHABLE, detail::OUT_OF_REACH),
+        PlacementError::NonFinite => (Outcome::Rejected, Detail::NotFinite),
+        PlacementError::OutsideHeightRange { .. } => (Outcome::Unreachable, Detail::Height),
+        PlacementError::NoFreePlacement { .. } => (Outcome::Obstacle, Detail::NoFreePlacement),
+        PlacementError::NoMargin => (Outcome::Unreachable, Detail::OutOfReach),
     }
 }

@@ -11,10 +11,9 @@
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use rt_core::config::KnowledgeBase;
-use rt_core::frames::{
-    Report, Request, arm_cmd, base_cmd, frame_ref, outcome, request, request_option,
-};
+use rt_core::frames::{Report, Request, request_option};
 use rt_core::odometry::Pose2;
+use rt_core::requests::{ArmCmdKind, BaseCmdKind, FrameRef, Outcome, RequestKind};
 use std::ffi::OsString;
 use std::os::unix::process::CommandExt;
 use std::path::PathBuf;
@@ -225,9 +224,9 @@ pub fn main_with_args(args: Vec<OsString>) -> Result<()> {
             timeout,
         } => {
             let frame = match frame.as_str() {
-                "absolute" => frame_ref::ABSOLUTE,
-                "base" => frame_ref::BASE,
-                "arm" => frame_ref::MANIPULATOR,
+                "absolute" => FrameRef::Absolute.code(),
+                "base" => FrameRef::Base.code(),
+                "arm" => FrameRef::Manipulator.code(),
                 other => bail!("frame `{other}`: expected absolute, base or arm"),
             };
             let mut c = Console::open(&robot)?;
@@ -241,8 +240,8 @@ pub fn main_with_args(args: Vec<OsString>) -> Result<()> {
             target[..3].copy_from_slice(&[x, y, z]);
             println!("base placement for ({x:.3}, {y:.3}, {z:.3})");
             let req = Request {
-                kind: request::PLACE_BASE,
-                frame: frame_ref::ABSOLUTE,
+                kind: RequestKind::PlaceBase.code(),
+                frame: FrameRef::Absolute.code(),
                 target,
                 ..Request::default()
             };
@@ -260,17 +259,17 @@ pub fn main_with_args(args: Vec<OsString>) -> Result<()> {
         }
         Cmd::Gripper { action } => {
             let kind = match action.as_str() {
-                "open" => arm_cmd::GRIPPER_OPEN,
-                "close" => arm_cmd::GRIPPER_CLOSE,
+                "open" => ArmCmdKind::GripperOpen.code(),
+                "close" => ArmCmdKind::GripperClose.code(),
                 other => bail!("gripper action `{other}`: expected `open` or `close`"),
             };
             let mut c = Console::open(&robot)?;
             c.wait_for_state(false, Duration::from_secs(5))?;
             c.send_arm(kind)
         }
-        Cmd::Stop => both(&robot, base_cmd::STOP, arm_cmd::STOP),
-        Cmd::Estop => both(&robot, base_cmd::ESTOP, arm_cmd::ESTOP),
-        Cmd::Reset => both(&robot, base_cmd::RESET, arm_cmd::RESET),
+        Cmd::Stop => both(&robot, BaseCmdKind::Stop.code(), ArmCmdKind::Stop.code()),
+        Cmd::Estop => both(&robot, BaseCmdKind::Estop.code(), ArmCmdKind::Estop.code()),
+        Cmd::Reset => both(&robot, BaseCmdKind::Reset.code(), ArmCmdKind::Reset.code()),
         Cmd::Status { once } => {
             let mut c = Console::open(&robot)?;
             let stop = stop_flag()?;
@@ -310,7 +309,7 @@ fn move_gripper(
         0
     };
     let req = Request {
-        kind: request::MOVE_GRIPPER_POINT,
+        kind: RequestKind::MoveGripperPoint.code(),
         frame,
         target,
         options,
@@ -322,7 +321,7 @@ fn move_gripper(
         Duration::from_secs_f64(timeout),
         |c| {
             if let Some(s) = &c.last_base
-                && s.mode == rt_core::frames::mode::TARGET
+                && s.mode == rt_core::requests::Mode::Target.code()
                 && s.flags & rt_core::frames::status::TARGET_REACHED == 0
             {
                 println!("{}", console::base_line(s));
@@ -337,7 +336,7 @@ fn move_gripper(
 /// Prints a piloting report; an outcome other than DONE is an error.
 fn done(r: &Report, what: &str) -> Result<()> {
     println!("{}", console::report_line(r));
-    if r.outcome == outcome::DONE {
+    if r.outcome == Outcome::Done.code() {
         println!("{what}: done");
         Ok(())
     } else {
@@ -568,7 +567,7 @@ fn run_demo(c: &mut Console, world: &sim_plant::World, stop: &AtomicBool) -> Res
         "demo: Move Gripper({:.2}, {:.2}, {:.2}) in R_A, outside the workspace",
         p[0], p[1], p[2]
     );
-    let r = move_gripper(c, p, frame_ref::ABSOLUTE, true, 120.0)?;
+    let r = move_gripper(c, p, FrameRef::Absolute.code(), true, 120.0)?;
     done(&r, "Move Gripper")?;
     if stop.load(Ordering::Relaxed) {
         return Ok(());

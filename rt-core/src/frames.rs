@@ -10,7 +10,6 @@
 //! checks the sizes given there against `size_of`.
 
 use crate::can::CanFrame;
-use crate::requests::{ArmCmdKind, BaseCmdKind, Detail, FrameRef, Mode, Outcome, RequestKind};
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Number of joints of the ULM manipulator.
@@ -69,20 +68,6 @@ impl Header {
     }
 }
 
-/// Control mode of an operative layer (paper §3, DESIGN "Control modes").
-pub mod mode {
-    /// No motion requested; motors held at zero speed.
-    pub const IDLE: u32 = super::Mode::Idle.code();
-    /// Continuous velocity commands from the operator (watchdog armed).
-    pub const DIRECT: u32 = super::Mode::Direct.code();
-    /// Moving autonomously to a target.
-    pub const TARGET: u32 = super::Mode::Target.code();
-    /// Stopped by a safety rule or a stop command; needs a new command to move.
-    pub const STOPPED: u32 = super::Mode::Stopped.code();
-    /// Emergency stop latched; only an explicit reset leaves it.
-    pub const ESTOP: u32 = super::Mode::Estop.code();
-}
-
 /// Bits of the `flags` field of the state frames.
 pub mod status {
     /// The emergency stop is latched.
@@ -105,42 +90,6 @@ pub mod status {
     pub const LASER_STALE: u32 = 1 << 8;
     /// The lease of the current target expired (its requester stopped renewing it).
     pub const LEASE_EXPIRED: u32 = 1 << 9;
-}
-
-/// Kinds of [`BaseCommand`].
-pub mod base_cmd {
-    /// Nothing (ignored, not counted as rejected).
-    pub const NONE: u32 = super::BaseCmdKind::None.code();
-    /// Direct mode: body velocity (`v`, `omega`).
-    pub const VELOCITY: u32 = super::BaseCmdKind::Velocity.code();
-    /// Autonomous mode: drive to (`x`, `y`, `theta`) in the absolute frame.
-    pub const TARGET: u32 = super::BaseCmdKind::Target.code();
-    /// Decelerate to a stop and hold.
-    pub const STOP: u32 = super::BaseCmdKind::Stop.code();
-    /// Latch the emergency stop.
-    pub const ESTOP: u32 = super::BaseCmdKind::Estop.code();
-    /// Release a latched emergency stop (the base stays stopped).
-    pub const RESET: u32 = super::BaseCmdKind::Reset.code();
-}
-
-/// Kinds of [`ArmCommand`].
-pub mod arm_cmd {
-    /// Nothing (ignored, not counted as rejected).
-    pub const NONE: u32 = super::ArmCmdKind::None.code();
-    /// Direct mode: joint velocities `qd`.
-    pub const VELOCITY: u32 = super::ArmCmdKind::Velocity.code();
-    /// Autonomous mode: move to joint target `q` with per-joint velocities `v_max`.
-    pub const TARGET: u32 = super::ArmCmdKind::Target.code();
-    /// Decelerate to a stop and hold.
-    pub const STOP: u32 = super::ArmCmdKind::Stop.code();
-    /// Latch the emergency stop.
-    pub const ESTOP: u32 = super::ArmCmdKind::Estop.code();
-    /// Release a latched emergency stop (the arm stays stopped).
-    pub const RESET: u32 = super::ArmCmdKind::Reset.code();
-    /// Open the gripper (joints untouched).
-    pub const GRIPPER_OPEN: u32 = super::ArmCmdKind::GripperOpen.code();
-    /// Close the gripper (joints untouched).
-    pub const GRIPPER_CLOSE: u32 = super::ArmCmdKind::GripperClose.code();
 }
 
 /// States of the two-finger gripper.
@@ -184,7 +133,7 @@ pub struct BaseState {
     pub target: [f64; 3],
     /// Nearest obstacle seen by sonar or laser, from the base outline (m); +inf if none.
     pub nearest_obstacle: f64,
-    /// Operating mode (see [`mode`]).
+    /// Operating mode (a [`Mode`](crate::requests::Mode) code).
     pub mode: u32,
     /// Status bits (see [`status`]).
     pub flags: u32,
@@ -203,7 +152,7 @@ pub struct BaseState {
 pub struct BaseCommand {
     /// Common header; `stamp_ns` is checked for staleness.
     pub header: Header,
-    /// What to do (see [`base_cmd`]).
+    /// What to do (a [`BaseCmdKind`](crate::requests::BaseCmdKind) code).
     pub kind: u32,
     /// Reserved, 0.
     pub _reserved: u32,
@@ -243,7 +192,7 @@ pub struct ArmState {
     pub wrench: [f64; 6],
     /// Gripper state (see [`gripper`]).
     pub gripper: u32,
-    /// Operating mode (see [`mode`]).
+    /// Operating mode (a [`Mode`](crate::requests::Mode) code).
     pub mode: u32,
     /// Status bits (see [`status`]).
     pub flags: u32,
@@ -264,7 +213,7 @@ pub struct ArmState {
 pub struct ArmCommand {
     /// Common header; `stamp_ns` is checked for staleness.
     pub header: Header,
-    /// What to do (see [`arm_cmd`]).
+    /// What to do (an [`ArmCmdKind`](crate::requests::ArmCmdKind) code).
     pub kind: u32,
     /// Reserved, 0.
     pub _reserved: u32,
@@ -359,7 +308,7 @@ pub struct AgentStatus {
     pub bus_load: f64,
     /// 1 when SCHED_FIFO and mlockall were both granted.
     pub realtime: u32,
-    /// Operating mode (see [`mode`]).
+    /// Operating mode (a [`Mode`](crate::requests::Mode) code).
     pub mode: u32,
 }
 
@@ -434,113 +383,10 @@ pub struct PlantTruth {
     pub sim_time_ns: u64,
 }
 
-/// Kinds of [`Request`] (paper §6.3, §6.4 and §7.2: the requests between the agents).
-pub mod request {
-    /// Nothing (ignored).
-    pub const NONE: u32 = super::RequestKind::None.code();
-    /// PLARA: Move Gripper(point): O_E to `target[0..3]` in `frame`, approach chosen by the
-    /// position-only IKM.
-    pub const MOVE_GRIPPER_POINT: u32 = super::RequestKind::MoveGripperPoint.code();
-    /// PLARA: Move Gripper(pose): R_E to the row-major 4×4 `target` in `frame`.
-    pub const MOVE_GRIPPER_POSE: u32 = super::RequestKind::MoveGripperPose.code();
-    /// PLARA: the joints to `target[0..6]` (rad).
-    pub const MOVE_JOINTS: u32 = super::RequestKind::MoveJoints.code();
-    /// PLARA: open the gripper.
-    pub const GRIPPER_OPEN: u32 = super::RequestKind::GripperOpen.code();
-    /// PLARA: close the gripper.
-    pub const GRIPPER_CLOSE: u32 = super::RequestKind::GripperClose.code();
-    /// PLMRA: base placement, a New Position from which the arm reaches `target[0..3]`
-    /// (R_A) with margin; drive there.
-    pub const PLACE_BASE: u32 = super::RequestKind::PlaceBase.code();
-    /// PLMRA: drive the base to (X_B, Y_B, θ_B) = `target[0..3]` in R_A.
-    pub const MOVE_BASE: u32 = super::RequestKind::MoveBase.code();
-    /// Either: end request `id` (it reports ABORTED) and stop what it moves.
-    pub const CANCEL: u32 = super::RequestKind::Cancel.code();
-}
-
-/// Reference frames a [`Request`] target can be given in (paper §5.5).
-pub mod frame_ref {
-    /// R_A, the absolute frame on the floor.
-    pub const ABSOLUTE: u32 = super::FrameRef::Absolute.code();
-    /// R_B, the base frame (at the base pose when the request is accepted).
-    pub const BASE: u32 = super::FrameRef::Base.code();
-    /// R_M, the manipulator frame (at the base pose when the request is accepted).
-    pub const MANIPULATOR: u32 = super::FrameRef::Manipulator.code();
-}
-
 /// Bits of [`Request::options`].
 pub mod request_option {
     /// PLARA may ask PLMRA to move the base when the target is outside the workspace.
     pub const ALLOW_BASE_MOVE: u32 = 1 << 0;
-}
-
-/// How a request ended: the outcome of its one [`Report`].
-pub mod outcome {
-    /// Not a report (never sent).
-    pub const NONE: u32 = super::Outcome::None.code();
-    /// Done: the target is reached (the result says where).
-    pub const DONE: u32 = super::Outcome::Done.code();
-    /// The target is out of reach (from here, or from any base position).
-    pub const UNREACHABLE: u32 = super::Outcome::Unreachable.code();
-    /// The target is reachable only outside the joint limits.
-    pub const LIMIT: u32 = super::Outcome::Limit.code();
-    /// Obstacles block the target or the way to it.
-    pub const OBSTACLE: u32 = super::Outcome::Obstacle.code();
-    /// The deadline passed before the target was reached; the robot stopped.
-    pub const TIMEOUT: u32 = super::Outcome::Timeout.code();
-    /// The request was refused without any motion (`detail` says why).
-    pub const REJECTED: u32 = super::Outcome::Rejected.code();
-    /// The request ended before its target: cancelled, superseded, stopped, lease expired,
-    /// a peer lost (`detail` says which).
-    pub const ABORTED: u32 = super::Outcome::Aborted.code();
-}
-
-/// Why a request was refused or ended: the `detail` of a [`Report`].
-pub mod detail {
-    /// Nothing to add.
-    pub const NONE: u32 = super::Detail::None.code();
-    /// The kind code is unknown.
-    pub const UNKNOWN_KIND: u32 = super::Detail::UnknownKind.code();
-    /// A field is NaN or infinite.
-    pub const NOT_FINITE: u32 = super::Detail::NotFinite.code();
-    /// A field is out of its range (joint limits for a joint target).
-    pub const OUT_OF_RANGE: u32 = super::Detail::OutOfRange.code();
-    /// The request is stale, stamped in the future, or its deadline has passed.
-    pub const STALE: u32 = super::Detail::Stale.code();
-    /// The emergency stop is latched.
-    pub const ESTOP_LATCHED: u32 = super::Detail::EstopLatched.code();
-    /// A card is silent or faulted.
-    pub const CARD_NOT_READY: u32 = super::Detail::CardNotReady.code();
-    /// No motion profile to the target.
-    pub const NO_PROFILE: u32 = super::Detail::NoProfile.code();
-    /// The requester stopped renewing the target's lease.
-    pub const LEASE_EXPIRED: u32 = super::Detail::LeaseExpired.code();
-    /// Another command replaced it.
-    pub const SUPERSEDED: u32 = super::Detail::Superseded.code();
-    /// A STOP or ESTOP command, or a safety rule (watchdog, card) stopped it.
-    pub const STOPPED: u32 = super::Detail::Stopped.code();
-    /// A CANCEL request ended it.
-    pub const CANCELLED: u32 = super::Detail::Cancelled.code();
-    /// The deadline passed.
-    pub const DEADLINE: u32 = super::Detail::Deadline.code();
-    /// A peer the request needs (operative layer, PLMRA) is not running.
-    pub const PEER_MISSING: u32 = super::Detail::PeerMissing.code();
-    /// Beyond the reach of the arm (position-only IKM: out of reach).
-    pub const OUT_OF_REACH: u32 = super::Detail::OutOfReach.code();
-    /// At a height no base position reaches.
-    pub const HEIGHT: u32 = super::Detail::Height.code();
-    /// Every base position that reaches it is blocked by obstacles.
-    pub const NO_FREE_PLACEMENT: u32 = super::Detail::NoFreePlacement.code();
-    /// The navigation found no free way.
-    pub const BLOCKED: u32 = super::Detail::Blocked.code();
-    /// The base move that the request needed failed.
-    pub const BASE_FAILED: u32 = super::Detail::BaseFailed.code();
-    /// The same sender repeated the sequence number of its last request.
-    pub const REPEATED: u32 = super::Detail::Repeated.code();
-    /// Reached, but the measured result is farther from the target than the tolerance.
-    pub const INACCURATE: u32 = super::Detail::Inaccurate.code();
-    /// The transform of the pose is not rigid (not a rotation).
-    pub const NOT_RIGID: u32 = super::Detail::NotRigid.code();
 }
 
 /// A request to a piloting agent (PLARA, PLMRA): typed, with an id and a deadline; it ends
@@ -555,9 +401,9 @@ pub struct Request {
     pub id: u64,
     /// `CLOCK_MONOTONIC` time (ns) by which the request must be done; required (non-zero).
     pub deadline_ns: u64,
-    /// What to do (see [`request`]).
+    /// What to do (a [`RequestKind`](crate::requests::RequestKind) code).
     pub kind: u32,
-    /// Frame of `target` (see [`frame_ref`]).
+    /// Frame of `target` (a [`FrameRef`](crate::requests::FrameRef) code).
     pub frame: u32,
     /// Option bits (see [`request_option`]).
     pub options: u32,
@@ -582,11 +428,11 @@ pub struct Report {
     pub request_id: u64,
     /// Agent id of the requester.
     pub requester: u32,
-    /// Kind of the request ([`request`] code, or the command kind of an operative layer).
+    /// Kind of the request ([`RequestKind`](crate::requests::RequestKind) code, or the command kind of an operative layer).
     pub kind: u32,
-    /// How it ended (see [`outcome`]).
+    /// How it ended (an [`Outcome`](crate::requests::Outcome) code).
     pub outcome: u32,
-    /// Why (see [`detail`]).
+    /// Why (a [`Detail`](crate::requests::Detail) code).
     pub detail: u32,
     /// Result: O_E reached in the request's frame (m) for gripper moves, the base pose
     /// (m, m, rad) for base moves, the joints (rad) for joint moves and from OLARA.

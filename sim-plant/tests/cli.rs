@@ -1,5 +1,6 @@
-//! The `sim-plant` binary: lockstep recording, replay in both directions (twice, byte for
-//! byte), and clear errors for a bad trace line or a bad world file.
+//! The `sim-plant` binary: clear errors, not panics, for a bad trace line and a bad world
+//! file. (Recording and replay byte for byte: `harness/tests/cli.rs` and
+//! `harness/tests/replay.rs`.)
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -8,6 +9,7 @@ fn bin() -> Command {
     Command::new(env!("CARGO_BIN_EXE_sim-plant"))
 }
 
+#[allow(dead_code)]
 fn run(args: &[&str]) -> Output {
     let out = bin().args(args).output().expect("the binary runs");
     assert!(
@@ -30,75 +32,6 @@ fn s(p: &Path) -> &str {
 }
 
 #[test]
-fn record_then_replay_twice_gives_the_same_bytes() {
-    let d = dir("replay");
-    let trace = d.join("lockstep.log");
-    run(&[
-        "lockstep",
-        "--world",
-        "corridor_box",
-        "--seed",
-        "5",
-        "--duration-s",
-        "1.5",
-        "--arm",
-        "10,10,20,0,0,-10",
-        "--record",
-        s(&trace),
-    ]);
-    let text = std::fs::read_to_string(&trace).unwrap();
-    assert!(
-        text.lines().count() > 1000 && text.starts_with("(1700000000.000000) can0 "),
-        "{}",
-        &text[..80]
-    );
-
-    let replay = |args: &[&str], out: &Path| {
-        let mut a: Vec<&str> = args.to_vec();
-        a.extend(["--trace", s(&trace), "--out", s(out)]);
-        run(&a);
-        std::fs::read(out).unwrap()
-    };
-    let plant = ["replay", "plant", "--world", "corridor_box", "--seed", "5"];
-    let (a, b) = (
-        replay(&plant, &d.join("p1.log")),
-        replay(&plant, &d.join("p2.log")),
-    );
-    assert!(a.len() > 10_000 && a == b, "plant replay differs");
-    let base = [
-        "replay",
-        "controller",
-        "--role",
-        "base",
-        "--target",
-        "2,-0.5,-30",
-        "--world",
-        "corridor_box",
-    ];
-    let (a, b) = (
-        replay(&base, &d.join("b1.log")),
-        replay(&base, &d.join("b2.log")),
-    );
-    assert!(a.len() > 1000 && a == b, "base controller replay differs");
-    let arm = [
-        "replay",
-        "controller",
-        "--role",
-        "arm",
-        "--target",
-        "-10,20,30,0,10,0",
-        "--target-at-ms",
-        "50",
-    ];
-    let (a, b) = (
-        replay(&arm, &d.join("a1.log")),
-        replay(&arm, &d.join("a2.log")),
-    );
-    assert!(a.len() > 1000 && a == b, "arm controller replay differs");
-    let _ = std::fs::remove_dir_all(&d);
-}
-
-#[test]
 fn bad_trace_line_and_bad_world_are_reported_not_panicked() {
     let d = dir("errors");
     let trace = d.join("bad.log");
@@ -108,14 +41,7 @@ fn bad_trace_line_and_bad_world_are_reported_not_panicked() {
     )
     .unwrap();
     let out = bin()
-        .args([
-            "replay",
-            "plant",
-            "--trace",
-            s(&trace),
-            "--out",
-            s(&d.join("o.log")),
-        ])
+        .args(["replay", "--trace", s(&trace), "--out", s(&d.join("o.log"))])
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
@@ -132,7 +58,15 @@ fn bad_trace_line_and_bad_world_are_reported_not_panicked() {
     )
     .unwrap();
     let out = bin()
-        .args(["lockstep", "--world", s(&world), "--duration-s", "0.1"])
+        .args([
+            "replay",
+            "--world",
+            s(&world),
+            "--trace",
+            s(&trace),
+            "--out",
+            s(&d.join("o.log")),
+        ])
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);

@@ -9,9 +9,10 @@ use anyhow::{Context, Result, bail};
 use rt_core::cycle::now_ns;
 use rt_core::frames::{
     AgentStatus, ArmCommand, ArmState, BaseCommand, BaseState, Header, PlantTruth, Report, Request,
-    agent, arm_cmd, base_cmd, status,
+    agent, status,
 };
 use rt_core::odometry::Pose2;
+use rt_core::requests::{ArmCmdKind, BaseCmdKind};
 use rt_core::requests::{
     Detail, Lease, LeasedCommand, Mode, Outcome, REPORT_GRACE_NS, TARGET_RENEW_NS, report_from,
 };
@@ -174,7 +175,7 @@ impl Console {
     pub fn send_base_velocity(&mut self, v: f64, omega: f64) -> Result<()> {
         let cmd = BaseCommand {
             header: self.header(),
-            kind: base_cmd::VELOCITY,
+            kind: BaseCmdKind::Velocity.code(),
             v,
             omega,
             ..Default::default()
@@ -186,7 +187,7 @@ impl Console {
     pub fn send_arm_velocity(&mut self, qd: [f64; 6]) -> Result<()> {
         let cmd = ArmCommand {
             header: self.header(),
-            kind: arm_cmd::VELOCITY,
+            kind: ArmCmdKind::Velocity.code(),
             qd,
             ..Default::default()
         };
@@ -239,7 +240,7 @@ impl Console {
             |c| c.last_base,
             |c| &c.base_report,
             |request_id, deadline_ns| BaseCommand {
-                kind: base_cmd::TARGET,
+                kind: BaseCmdKind::Target.code(),
                 target: [target.x, target.y, target.theta],
                 request_id,
                 deadline_ns,
@@ -264,7 +265,7 @@ impl Console {
             |c| c.last_arm,
             |c| &c.arm_report,
             |request_id, deadline_ns| ArmCommand {
-                kind: arm_cmd::TARGET,
+                kind: ArmCmdKind::Target.code(),
                 q,
                 v_max,
                 request_id,

@@ -10,12 +10,10 @@
 
 use nalgebra::{Vector3, Vector4};
 use rt_core::config::KnowledgeBase;
-use rt_core::frames::{
-    ArmState, BaseState, PlantTruth, Request, frame_ref, mode, outcome, request, request_option,
-    status,
-};
+use rt_core::frames::{ArmState, BaseState, PlantTruth, Request, request_option, status};
 use rt_core::kinematics::{Ulm, position, robot_dkm};
 use rt_core::odometry::Pose2;
+use rt_core::requests::{FrameRef, Mode, Outcome, RequestKind};
 use rt_core::services::{self, ArmStateTopic, BaseStateTopic, PlantTruthTopic};
 use sim_plant::World;
 use std::sync::Mutex;
@@ -83,7 +81,7 @@ fn point_request(p: [f64; 3], frame: u32, options: u32) -> Request {
     let mut target = [0.0; 16];
     target[..3].copy_from_slice(&p);
     Request {
-        kind: request::MOVE_GRIPPER_POINT,
+        kind: RequestKind::MoveGripperPoint.code(),
         frame,
         target,
         options,
@@ -124,13 +122,13 @@ fn plara_moves_the_gripper_to_cartesian_points_within_2_mm() {
         let rep = console
             .request(
                 Piloting::Plara,
-                point_request(p, frame_ref::MANIPULATOR, 0),
+                point_request(p, FrameRef::Manipulator.code(), 0),
                 Duration::from_secs(30),
                 |_| {},
             )
             .unwrap();
         eprintln!("{p:?}: {}", report_line(&rep));
-        assert_eq!(rep.outcome, outcome::DONE, "{p:?}: {rep:?}");
+        assert_eq!(rep.outcome, Outcome::Done.code(), "{p:?}: {rep:?}");
         let arm: ArmState =
             wait_for::<ArmStateTopic>(&arm_sub, Duration::from_secs(2), |_| true).unwrap();
         let published = ulm.tool_point(&arm.q);
@@ -160,12 +158,12 @@ fn plara_moves_the_gripper_to_cartesian_points_within_2_mm() {
     let rep = console
         .request(
             Piloting::Plara,
-            point_request([1.8, 0.0, 0.3], frame_ref::MANIPULATOR, 0),
+            point_request([1.8, 0.0, 0.3], FrameRef::Manipulator.code(), 0),
             Duration::from_secs(10),
             |_| {},
         )
         .unwrap();
-    assert_eq!(rep.outcome, outcome::UNREACHABLE, "{rep:?}");
+    assert_eq!(rep.outcome, Outcome::Unreachable.code(), "{rep:?}");
     let after: ArmState =
         wait_for::<ArmStateTopic>(&arm_sub, Duration::from_secs(2), |_| true).unwrap();
     assert_eq!(before.q_target, after.q_target, "no new joint target");
@@ -200,7 +198,11 @@ fn a_point_outside_the_workspace_moves_the_base_first_then_the_arm() {
         let rep = console
             .request(
                 Piloting::Plara,
-                point_request(p, frame_ref::ABSOLUTE, request_option::ALLOW_BASE_MOVE),
+                point_request(
+                    p,
+                    FrameRef::Absolute.code(),
+                    request_option::ALLOW_BASE_MOVE,
+                ),
                 Duration::from_secs(120),
                 |c| {
                     if let (Some(b), Some(a)) = (c.last_base, c.last_arm)
@@ -217,7 +219,7 @@ fn a_point_outside_the_workspace_moves_the_base_first_then_the_arm() {
             )
             .unwrap();
         eprintln!("[{world_name}] {}", report_line(&rep));
-        assert_eq!(rep.outcome, outcome::DONE, "{world_name}: {rep:?}");
+        assert_eq!(rep.outcome, Outcome::Done.code(), "{world_name}: {rep:?}");
         assert!(
             base_moved_with_arm_still > 0,
             "{world_name}: the base drove first"
@@ -275,13 +277,17 @@ fn a_piloting_process_killed_mid_request_leaves_the_robot_stopped() {
         let mut c = Console::open(&id).unwrap();
         c.request(
             Piloting::Plara,
-            point_request(p, frame_ref::ABSOLUTE, request_option::ALLOW_BASE_MOVE),
+            point_request(
+                p,
+                FrameRef::Absolute.code(),
+                request_option::ALLOW_BASE_MOVE,
+            ),
             Duration::from_secs(60),
             |_| {},
         )
     });
     let moving = wait_for::<BaseStateTopic>(&base_sub, Duration::from_secs(30), |s| {
-        s.mode == mode::TARGET && s.v > 0.2
+        s.mode == Mode::Target.code() && s.v > 0.2
     })
     .expect("the base drives for PLMRA");
     eprintln!(
@@ -292,7 +298,7 @@ fn a_piloting_process_killed_mid_request_leaves_the_robot_stopped() {
     let killed = Instant::now();
     assert!(r.piloting.wait_exit(Duration::from_secs(5)).is_some());
     let stopped = wait_for::<BaseStateTopic>(&base_sub, Duration::from_secs(5), |s| {
-        s.mode == mode::STOPPED && s.cmd_right == 0.0 && s.cmd_left == 0.0
+        s.mode == Mode::Stopped.code() && s.cmd_right == 0.0 && s.cmd_left == 0.0
     })
     .expect("OLMRA stops when the lease runs out");
     let after = killed.elapsed();

@@ -6,10 +6,9 @@
 //! lock and run one at a time. Each uses its own robot id, hence its own services.
 
 use rt_core::config::KnowledgeBase;
-use rt_core::frames::{
-    ArmCommand, ArmState, BaseCommand, Header, PlantTruth, agent, arm_cmd, base_cmd, mode, status,
-};
+use rt_core::frames::{ArmCommand, ArmState, BaseCommand, Header, PlantTruth, agent, status};
 use rt_core::odometry::{Pose2, wrap_angle};
+use rt_core::requests::{ArmCmdKind, BaseCmdKind, Mode};
 use rt_core::services::{
     self, ArmCommandTopic, ArmStateTopic, BaseCommandTopic, BaseStateTopic, PlantTruthTopic,
 };
@@ -178,7 +177,7 @@ fn arm_reaches_joint_target_within_limits_in_every_published_state() {
     let request_id = 77;
     let cmd = ArmCommand {
         header: Header::new(agent::HARNESS, 1, now_ns()),
-        kind: arm_cmd::TARGET,
+        kind: ArmCmdKind::Target.code(),
         q: q_target,
         request_id,
         ..Default::default()
@@ -295,14 +294,14 @@ fn direct_mode_stops_within_watchdog_plus_two_periods_when_commands_stop() {
         let t = now_ns();
         let b = BaseCommand {
             header: Header::new(agent::HARNESS, seq, t),
-            kind: base_cmd::VELOCITY,
+            kind: BaseCmdKind::Velocity.code(),
             v: 0.2,
             omega: 0.1,
             ..Default::default()
         };
         let a = ArmCommand {
             header: Header::new(agent::HARNESS, seq, t),
-            kind: arm_cmd::VELOCITY,
+            kind: ArmCmdKind::Velocity.code(),
             qd: [0.1, 0.1, 0.1, 0.1, 0.1, 0.1],
             ..Default::default()
         };
@@ -314,7 +313,7 @@ fn direct_mode_stops_within_watchdog_plus_two_periods_when_commands_stop() {
     }
     // The layers moved in direct mode...
     let moving = wait_for::<BaseStateTopic>(&base_sub, Duration::from_secs(1), |s| {
-        s.mode == mode::DIRECT && s.cmd_right != 0.0
+        s.mode == Mode::Direct.code() && s.cmd_right != 0.0
     });
     assert!(moving.is_some(), "the base never moved in direct mode");
     // ...then the stream stopped: the first frame with zero commanded velocity.
@@ -382,19 +381,19 @@ fn bad_commands_are_rejected_counted_and_nothing_moves() {
     let bad_base = [
         BaseCommand {
             header: h(1),
-            kind: base_cmd::VELOCITY,
+            kind: BaseCmdKind::Velocity.code(),
             v: f64::NAN,
             ..Default::default()
         },
         BaseCommand {
             header: h(2),
-            kind: base_cmd::VELOCITY,
+            kind: BaseCmdKind::Velocity.code(),
             v: 50.0,
             ..Default::default()
         },
         BaseCommand {
             header: Header::new(agent::HARNESS, 3, t.saturating_sub(5_000_000_000)),
-            kind: base_cmd::VELOCITY,
+            kind: BaseCmdKind::Velocity.code(),
             v: 0.2,
             ..Default::default()
         },
@@ -406,7 +405,7 @@ fn bad_commands_are_rejected_counted_and_nothing_moves() {
         },
         BaseCommand {
             header: h(5),
-            kind: base_cmd::TARGET,
+            kind: BaseCmdKind::Target.code(),
             target: [f64::INFINITY, 0.0, 0.0],
             ..Default::default()
         },
@@ -414,19 +413,19 @@ fn bad_commands_are_rejected_counted_and_nothing_moves() {
     let bad_arm = [
         ArmCommand {
             header: h(1),
-            kind: arm_cmd::VELOCITY,
+            kind: ArmCmdKind::Velocity.code(),
             qd: [f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0],
             ..Default::default()
         },
         ArmCommand {
             header: h(2),
-            kind: arm_cmd::TARGET,
+            kind: ArmCmdKind::Target.code(),
             q: [0.0, 0.0, 3.0, 0.0, 0.0, 0.0],
             ..Default::default()
         },
         ArmCommand {
             header: h(3),
-            kind: arm_cmd::VELOCITY,
+            kind: ArmCmdKind::Velocity.code(),
             qd: [10.0, 0.0, 0.0, 0.0, 0.0, 0.0],
             ..Default::default()
         },
@@ -483,7 +482,7 @@ fn an_operative_layer_killed_with_sigkill_restarts_and_runs() {
             .expect("the restarted layer publishes");
     assert_eq!(
         fresh.mode,
-        mode::IDLE,
+        Mode::Idle.code(),
         "a restarted layer starts idle, not moving"
     );
     let mut console = Console::open(&robot).unwrap();
@@ -573,7 +572,6 @@ fn a_recorded_trace_replays_byte_identically_in_both_directions() {
         run(&[
             "sim-plant",
             "replay",
-            "plant",
             "--trace",
             t,
             "--out",
@@ -591,9 +589,8 @@ fn a_recorded_trace_replays_byte_identically_in_both_directions() {
     let outs: Vec<_> = (0..2).map(|i| dir.join(format!("ctl{i}.log"))).collect();
     for o in &outs {
         run(&[
-            "sim-plant",
+            "harness",
             "replay",
-            "controller",
             "--role",
             "base",
             "--trace",

@@ -376,13 +376,13 @@ impl Commander {
                 w.base_distance_m += (s.x - x).hypot(s.y - y);
             }
             w.last_base = Some((s.x, s.y));
-            w.base_navigating += u64::from(s.mode == rt_core::frames::mode::TARGET);
+            w.base_navigating += u64::from(s.mode == rt_core::requests::Mode::Target.code());
             self.rejected.0 = s.rejected;
         }
         while let Ok(Some(s)) = self.arm_state.receive() {
             let s = s.payload();
             w.arm_states += 1;
-            w.arm_profiling += u64::from(s.mode == rt_core::frames::mode::TARGET);
+            w.arm_profiling += u64::from(s.mode == rt_core::requests::Mode::Target.code());
             let reached = s.flags & status::TARGET_REACHED != 0;
             w.arm_reached += u64::from(reached && !w.arm_was_reached);
             w.arm_was_reached = reached;

@@ -14,8 +14,8 @@ const SEARCH_STEP: f64 = 0.2;
 const SEARCH_CURVATURES: [f64; 5] = [-2.0, -1.0, 0.0, 1.0, 2.0];
 /// Turn in place of one search move (rad), checked every third of it.
 const SEARCH_TURN: f64 = PI / 6.0;
-/// Nodes of one local search, and nodes expanded per step of [`BUDGET_PERIOD`](super::BUDGET_PERIOD) (bounds the
-/// work of a step).
+/// Nodes of one local search, and nodes expanded per step of
+/// [`BUDGET_PERIOD`](super::BUDGET_PERIOD) (bounds the work of a step).
 const SEARCH_NODES: usize = 8192;
 pub(super) const SEARCH_BUDGET: usize = 48;
 /// The search ends this far down the navigation function (m of path), or at the target.

@@ -14,10 +14,10 @@ use rt_core::can::map::{
 };
 use rt_core::can::{CanBus, CanFrame};
 use rt_core::config::KnowledgeBase;
-use rt_core::frames::{
-    ARM_JOINTS, ArmCommand, BaseCommand, Header, SONAR_COUNT, agent, arm_cmd, base_cmd, gripper,
-};
+use rt_core::frames::{ARM_JOINTS, ArmCommand, BaseCommand, Header, SONAR_COUNT, agent, gripper};
 use rt_core::odometry::Pose2;
+use rt_core::requests::{ArmCmdKind, BaseCmdKind};
+use rt_core::requests::{Lease, LeasedCommand};
 use std::f64::consts::TAU;
 
 /// Capacity of the loopback queues.
@@ -218,9 +218,6 @@ impl<B: CanBus> FakeArmCards<B> {
     }
 }
 
-/// The rigs renew a running target as a live requester does.
-pub use rt_core::requests::TARGET_RENEW_NS as RENEW_NS;
-
 /// OLMRA with its fake card, memory io and a lockstep clock.
 pub struct BaseRig {
     pub kb: KnowledgeBase,
@@ -231,10 +228,9 @@ pub struct BaseRig {
     pub now: u64,
     pub period: u64,
     pub seq: u64,
-    /// The last TARGET sent, renewed every [`RENEW_NS`] like a live requester renews its
+    /// The last TARGET sent, held as a [`Lease`] and renewed as a live requester renews its
     /// lease; `None` after any other command, or to stand for a requester that died.
-    pub renew: Option<BaseCommand>,
-    next_renew: u64,
+    pub renew: Option<Lease<BaseCommand>>,
 }
 
 impl BaseRig {
@@ -257,7 +253,6 @@ impl BaseRig {
             period,
             seq: 0,
             renew: None,
-            next_renew: 0,
         }
     }
 
@@ -289,24 +284,22 @@ impl BaseRig {
         BaseCommand {
             v,
             omega,
-            ..self.command(base_cmd::VELOCITY)
+            ..self.command(BaseCmdKind::Velocity.code())
         }
     }
 
     pub fn send(&mut self, cmd: BaseCommand) {
-        self.renew = (cmd.kind == base_cmd::TARGET).then_some(cmd);
-        self.next_renew = self.now + RENEW_NS;
+        self.renew = cmd.is_leased().then(|| Lease::sent(cmd, self.now));
         self.io.push_command(cmd);
     }
 
     fn renew_target(&mut self) {
-        if let Some(cmd) = self.renew
-            && self.now >= self.next_renew
-        {
-            self.seq += 1;
-            let header = Header::new(cmd.header.sender, self.seq, self.now);
-            self.io.push_command(BaseCommand { header, ..cmd });
-            self.next_renew = self.now + RENEW_NS;
+        let Some(lease) = self.renew.as_mut() else {
+            return;
+        };
+        let sender = lease.cmd().header.sender;
+        if let Some(c) = lease.due(self.now, sender, &mut self.seq) {
+            self.io.push_command(c);
         }
     }
 
@@ -326,10 +319,9 @@ pub struct ArmRig {
     pub now: u64,
     pub period: u64,
     pub seq: u64,
-    /// The last TARGET sent, renewed every [`RENEW_NS`] like a live requester renews its
+    /// The last TARGET sent, held as a [`Lease`] and renewed as a live requester renews its
     /// lease; `None` after any other command, or to stand for a requester that died.
-    pub renew: Option<ArmCommand>,
-    next_renew: u64,
+    pub renew: Option<Lease<ArmCommand>>,
 }
 
 impl ArmRig {
@@ -351,7 +343,6 @@ impl ArmRig {
             period,
             seq: 0,
             renew: None,
-            next_renew: 0,
         }
     }
 
@@ -380,7 +371,7 @@ impl ArmRig {
     pub fn velocity(&mut self, qd: [f64; ARM_JOINTS]) -> ArmCommand {
         ArmCommand {
             qd,
-            ..self.command(arm_cmd::VELOCITY)
+            ..self.command(ArmCmdKind::Velocity.code())
         }
     }
 
@@ -388,24 +379,22 @@ impl ArmRig {
         ArmCommand {
             q,
             v_max,
-            ..self.command(arm_cmd::TARGET)
+            ..self.command(ArmCmdKind::Target.code())
         }
     }
 
     pub fn send(&mut self, cmd: ArmCommand) {
-        self.renew = (cmd.kind == arm_cmd::TARGET).then_some(cmd);
-        self.next_renew = self.now + RENEW_NS;
+        self.renew = cmd.is_leased().then(|| Lease::sent(cmd, self.now));
         self.io.push_command(cmd);
     }
 
     fn renew_target(&mut self) {
-        if let Some(cmd) = self.renew
-            && self.now >= self.next_renew
-        {
-            self.seq += 1;
-            let header = Header::new(cmd.header.sender, self.seq, self.now);
-            self.io.push_command(ArmCommand { header, ..cmd });
-            self.next_renew = self.now + RENEW_NS;
+        let Some(lease) = self.renew.as_mut() else {
+            return;
+        };
+        let sender = lease.cmd().header.sender;
+        if let Some(c) = lease.due(self.now, sender, &mut self.seq) {
+            self.io.push_command(c);
         }
     }
 

@@ -43,6 +43,7 @@ pub use point::{PointSolution, ReachBounds, WorkspaceError};
 use crate::config::{ArmConfig, BaseGeometry, MdhRow};
 use crate::frames::ARM_JOINTS;
 use crate::odometry::Pose2;
+use crate::requests::FrameRef;
 use nalgebra::{Matrix3, Matrix4, Vector3};
 use std::f64::consts::{FRAC_PI_2, PI, TAU};
 
@@ -112,20 +113,18 @@ pub fn manipulator_transform(base: &BaseGeometry, arm: &ArmConfig, pose: Pose2) 
     base_transform(base, pose) * mount_transform(arm)
 }
 
-/// ᴬT_F: a reference frame F of a request ([`frame_ref`](crate::frames::frame_ref)) in the
-/// absolute frame, with the base at `pose`: the identity for R_A, ᴬT_B (eq. 9) for R_B,
-/// ᴬT_M (eq. 9-10) for R_M. Codes are checked on receipt; any other reads as R_A.
+/// ᴬT_F: a reference frame F of a request in the absolute frame, with the base at `pose`:
+/// the identity for R_A, ᴬT_B (eq. 9) for R_B, ᴬT_M (eq. 9-10) for R_M.
 pub fn frame_in_absolute(
     base: &BaseGeometry,
     arm: &ArmConfig,
-    frame: u32,
+    frame: FrameRef,
     pose: Pose2,
 ) -> Matrix4<f64> {
-    use crate::frames::frame_ref;
     match frame {
-        frame_ref::BASE => base_transform(base, pose),
-        frame_ref::MANIPULATOR => manipulator_transform(base, arm, pose),
-        _ => Matrix4::identity(),
+        FrameRef::Absolute => Matrix4::identity(),
+        FrameRef::Base => base_transform(base, pose),
+        FrameRef::Manipulator => manipulator_transform(base, arm, pose),
     }
 }
 

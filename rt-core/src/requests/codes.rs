@@ -63,6 +63,13 @@ macro_rules! codes {
             }
         }
 
+        /// A raw code as a frame carries it equals the code it stands for.
+        impl PartialEq<$name> for u32 {
+            fn eq(&self, other: &$name) -> bool {
+                *self == *other as u32
+            }
+        }
+
         impl core::fmt::Display for $name {
             fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
                 f.write_str(self.name())

@@ -69,6 +69,15 @@ impl<C: LeasedCommand> Lease<C> {
         }
     }
 
+    /// A command the caller has just sent at `now_ns` with a header of its own (a test
+    /// crafting stamps and sequence numbers): only its renewals are due from here.
+    pub fn sent(cmd: C, now_ns: u64) -> Self {
+        Self {
+            cmd,
+            last_sent_ns: Some(now_ns),
+        }
+    }
+
     /// The command held (its header is that of the last send).
     pub fn cmd(&self) -> &C {
         &self.cmd

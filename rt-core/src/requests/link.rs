@@ -9,10 +9,9 @@
 //! (a Zenoh key per topic), which iceoryx2's request-response would not, and a requester
 //! that restarts loses nothing it still needs: the deadline bounds every wait.
 
+use super::codes::{Detail, FrameRef, Mode, Outcome, RequestKind};
 use super::lease::{Lease, LeasedCommand};
-use crate::frames::{
-    AgentStatus, Header, Report, Request, detail, frame_ref, mode, outcome, request,
-};
+use crate::frames::{AgentStatus, Header, Report, Request};
 use crate::services::{self, Ipc, Pub, ServiceError, Sub, Topic};
 use iceoryx2::node::Node;
 
@@ -29,46 +28,40 @@ pub const REPORT_GRACE_NS: u64 = 1_000_000_000;
 /// takes each (requester, id) once (ns).
 pub const RESEND_PERIOD_NS: u64 = 200_000_000;
 
-/// How many target values each request kind uses.
-fn target_len(kind: u32) -> Option<usize> {
-    match kind {
-        request::MOVE_GRIPPER_POINT | request::PLACE_BASE | request::MOVE_BASE => Some(3),
-        request::MOVE_GRIPPER_POSE => Some(16),
-        request::MOVE_JOINTS => Some(6),
-        request::GRIPPER_OPEN | request::GRIPPER_CLOSE => Some(0),
-        request::CANCEL => Some(1),
-        _ => None,
-    }
-}
-
 /// Checks the fields every request must have right, whatever its kind: a non-zero id, a
-/// known kind and frame, finite values, a speed in [0, 1], a fresh stamp and a deadline
-/// ahead. Returns the [`detail`] code of the first failure.
-pub fn check_request(req: &Request, now_ns: u64) -> Result<(), u32> {
-    let n = target_len(req.kind).ok_or(detail::UNKNOWN_KIND)?;
-    if req.id == 0 || req.frame > frame_ref::MANIPULATOR {
-        return Err(detail::OUT_OF_RANGE);
+/// known kind and frame (the frame boundary: the codes become their enums here), finite
+/// values, a speed in [0, 1], a fresh stamp and a deadline ahead. Returns the request's
+/// kind and frame, or the [`Detail`] of the first failure.
+pub fn check_request(req: &Request, now_ns: u64) -> Result<(RequestKind, FrameRef), Detail> {
+    let kind = match RequestKind::try_from(req.kind) {
+        Ok(RequestKind::None) | Err(_) => return Err(Detail::UnknownKind),
+        Ok(k) => k,
+    };
+    let n = kind.target_len();
+    let frame = FrameRef::try_from(req.frame).map_err(|_| Detail::OutOfRange)?;
+    if req.id == 0 {
+        return Err(Detail::OutOfRange);
     }
     if !req.target[..n].iter().all(|v| v.is_finite()) || !req.speed.is_finite() {
-        return Err(detail::NOT_FINITE);
+        return Err(Detail::NotFinite);
     }
     if !(0.0..=1.0).contains(&req.speed) {
-        return Err(detail::OUT_OF_RANGE);
+        return Err(Detail::OutOfRange);
     }
     let stamp = req.header.stamp_ns;
     let stale = now_ns > stamp && now_ns - stamp > REQUEST_MAX_AGE_NS;
     let future = stamp > now_ns && stamp - now_ns > REQUEST_MAX_AGE_NS;
     if stale || future || req.deadline_ns <= now_ns {
-        return Err(detail::STALE);
+        return Err(Detail::Stale);
     }
-    Ok(())
+    Ok((kind, frame))
 }
 
 /// The one report that ends `req`.
 pub fn report_for(
     req: &Request,
-    outcome: u32,
-    detail: u32,
+    outcome: Outcome,
+    detail: Detail,
     result: [f64; 6],
     error: f64,
     elapsed_s: f64,
@@ -78,8 +71,8 @@ pub fn report_for(
         request_id: req.id,
         requester: req.header.sender,
         kind: req.kind,
-        outcome,
-        detail,
+        outcome: outcome.code(),
+        detail: detail.code(),
         result,
         error,
         elapsed: elapsed_s,
@@ -165,7 +158,7 @@ impl Server {
         while let Ok(Some(sample)) = self.requests.receive() {
             let r = *sample.payload();
             let key = (r.header.sender, r.id);
-            if r.kind == request::NONE || self.seen.iter().any(|k| *k == key) {
+            if r.kind == RequestKind::None || self.seen.iter().any(|k| *k == key) {
                 continue;
             }
             if self.seen.is_full() {
@@ -182,7 +175,7 @@ impl Server {
     pub fn report(&mut self, now_ns: u64, mut r: Report) {
         self.seq += 1;
         r.header = Header::new(self.sender, self.seq, now_ns);
-        if r.outcome == outcome::REJECTED {
+        if r.outcome == Outcome::Rejected {
             self.rejected += 1;
         }
         let _ = services::publish(&self.reports, r);
@@ -200,7 +193,7 @@ impl Server {
             header: Header::new(self.sender, self.status_seq, now_ns),
             cycles: steps,
             rejected: self.rejected,
-            mode: if busy { mode::TARGET } else { mode::IDLE },
+            mode: if busy { Mode::Target } else { Mode::Idle }.code(),
             ..AgentStatus::default()
         };
         let _ = services::publish(&self.status, s);
@@ -325,36 +318,36 @@ mod tests {
     fn requests_are_checked_before_anything_moves() {
         let now = 10 * S;
         assert_eq!(
-            check_request(&req(request::MOVE_GRIPPER_POINT), now),
-            Ok(())
+            check_request(&req(RequestKind::MoveGripperPoint.code()), now),
+            Ok((RequestKind::MoveGripperPoint, FrameRef::Absolute))
         );
-        assert_eq!(check_request(&req(99), now), Err(detail::UNKNOWN_KIND));
-        let mut r = req(request::MOVE_GRIPPER_POINT);
+        assert_eq!(check_request(&req(99), now), Err(Detail::UnknownKind));
+        let mut r = req(RequestKind::MoveGripperPoint.code());
         r.target[1] = f64::NAN;
-        assert_eq!(check_request(&r, now), Err(detail::NOT_FINITE));
+        assert_eq!(check_request(&r, now), Err(Detail::NotFinite));
         // A NaN beyond the values the kind uses does not matter.
-        let mut r = req(request::MOVE_GRIPPER_POINT);
+        let mut r = req(RequestKind::MoveGripperPoint.code());
         r.target[5] = f64::NAN;
-        assert_eq!(check_request(&r, now), Ok(()));
-        let mut r = req(request::MOVE_JOINTS);
+        assert!(check_request(&r, now).is_ok());
+        let mut r = req(RequestKind::MoveJoints.code());
         r.id = 0;
-        assert_eq!(check_request(&r, now), Err(detail::OUT_OF_RANGE));
-        let mut r = req(request::MOVE_JOINTS);
+        assert_eq!(check_request(&r, now), Err(Detail::OutOfRange));
+        let mut r = req(RequestKind::MoveJoints.code());
         r.frame = 7;
-        assert_eq!(check_request(&r, now), Err(detail::OUT_OF_RANGE));
-        let mut r = req(request::MOVE_JOINTS);
+        assert_eq!(check_request(&r, now), Err(Detail::OutOfRange));
+        let mut r = req(RequestKind::MoveJoints.code());
         r.speed = 1.5;
-        assert_eq!(check_request(&r, now), Err(detail::OUT_OF_RANGE));
-        let mut r = req(request::MOVE_JOINTS);
+        assert_eq!(check_request(&r, now), Err(Detail::OutOfRange));
+        let mut r = req(RequestKind::MoveJoints.code());
         r.deadline_ns = 0;
         assert_eq!(
             check_request(&r, now),
-            Err(detail::STALE),
+            Err(Detail::Stale),
             "a deadline is required"
         );
         assert_eq!(
-            check_request(&req(request::GRIPPER_OPEN), now + 2 * S),
-            Err(detail::STALE)
+            check_request(&req(RequestKind::GripperOpen.code()), now + 2 * S),
+            Err(Detail::Stale)
         );
     }
 

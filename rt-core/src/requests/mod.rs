@@ -33,6 +33,18 @@ pub use tracker::{Arrival, ENDED_MEMORY, REPORTS_PER_CYCLE, RequestTracker};
 /// target: 0.1° (rad). What DONE means on `arm/report`, for the layer and its requesters.
 pub const ARM_REACHED_TOLERANCE: f64 = 0.1 * std::f64::consts::PI / 180.0;
 
+/// The outcome and detail of a report received from a peer, turned into their enums at
+/// the boundary; an unknown code is refused.
+pub fn report_codes(r: &crate::frames::Report) -> Result<(Outcome, Detail), UnknownCode> {
+    Ok((Outcome::try_from(r.outcome)?, Detail::try_from(r.detail)?))
+}
+
+/// A peer's report relayed as the end of one's own request: its codes, or ABORTED with
+/// [`Detail::UnknownKind`] when the peer sent a code this build does not know.
+pub fn relayed(r: &crate::frames::Report) -> (Outcome, Detail) {
+    report_codes(r).unwrap_or((Outcome::Aborted, Detail::UnknownKind))
+}
+
 /// Seconds to nanoseconds, saturating (the knowledge base bounds every duration).
 pub fn secs_to_ns(s: f64) -> u64 {
     if s.is_finite() && s > 0.0 {
