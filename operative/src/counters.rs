@@ -21,6 +21,8 @@ pub struct LayerCounters {
     pub mode: AtomicU32,
     /// Status bits (`frames::status`) of the last cycle.
     pub flags: AtomicU32,
+    /// Why the last refused command was refused (a `Detail` code, 0 if none yet).
+    pub last_rejection: AtomicU32,
 }
 
 /// The same counters as plain numbers, kept by the cycle and mirrored into
@@ -41,6 +43,8 @@ pub struct CounterValues {
     pub mode: u32,
     /// Status bits.
     pub flags: u32,
+    /// Why the last refused command was refused (a `Detail` code, 0 if none yet).
+    pub last_rejection: u32,
 }
 
 impl LayerCounters {
@@ -54,6 +58,7 @@ impl LayerCounters {
         self.steps.store(v.steps, Relaxed);
         self.mode.store(v.mode, Relaxed);
         self.flags.store(v.flags, Relaxed);
+        self.last_rejection.store(v.last_rejection, Relaxed);
     }
 
     /// Reads every counter.
@@ -66,11 +71,13 @@ impl LayerCounters {
             steps: self.steps.load(Relaxed),
             mode: self.mode.load(Relaxed),
             flags: self.flags.load(Relaxed),
+            last_rejection: self.last_rejection.load(Relaxed),
         }
     }
 
     /// Writes the layer fields of an [`AgentStatus`]: `rejected`, `can_rx`, `can_tx`,
-    /// `can_errors`, `mode` (the loop fields come from `CycleStats::snapshot`).
+    /// `can_errors`, `mode`, `last_rejection` (the loop fields come from
+    /// `CycleStats::snapshot`).
     pub fn fill_status(&self, status: &mut AgentStatus) {
         let v = self.load();
         status.rejected = v.rejected;
@@ -78,5 +85,6 @@ impl LayerCounters {
         status.can_tx = v.can_tx;
         status.can_errors = v.can_errors;
         status.mode = v.mode;
+        status.last_rejection = v.last_rejection;
     }
 }

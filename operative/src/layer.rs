@@ -360,6 +360,12 @@ impl LayerCore {
         flags
     }
 
+    /// Why the last refused command was refused, as it goes in the state and status frames
+    /// (a [`Detail`] code, 0 before the first refusal).
+    pub fn last_rejection_code(&self) -> u32 {
+        self.gate.last_rejection().map_or(0, |r| r.detail().code())
+    }
+
     /// The header of the layer's next state frame after `previous`.
     pub fn next_header(&self, previous: &Header, now_ns: u64) -> Header {
         Header::new(self.sender, previous.seq + 1, now_ns)
@@ -373,6 +379,7 @@ impl LayerCore {
         self.values.steps += 1;
         self.values.mode = self.gate.mode().code();
         self.values.flags = flags;
+        self.values.last_rejection = self.last_rejection_code();
         self.shared.store(&self.values);
         self.stop_now = false;
         self.cycle += 1;

@@ -464,7 +464,7 @@ impl Olara {
             gripper: self.gripper_state,
             mode: mode.code(),
             flags,
-            _reserved: 0,
+            last_rejection: self.core.last_rejection_code(),
             rejected: self.core.gate.rejected(),
             last_cmd_seq: self.core.gate.last_cmd_seq(),
             request_id: self.request_id,

@@ -585,6 +585,8 @@ impl Olmra {
             rejected: self.core.gate.rejected(),
             last_cmd_seq: self.core.gate.last_cmd_seq(),
             request_id: self.request_id,
+            last_rejection: self.core.last_rejection_code(),
+            _reserved: 0,
         };
         io.publish_state(&self.state);
         if self.ring_ready {

@@ -18,7 +18,7 @@ use rt_core::can::sim::SimCanBus;
 use rt_core::can::socketcan::SocketCanBus;
 use rt_core::can::trace::{RecordTap, Recorder, RecorderReport, RecordingBus};
 use rt_core::can::{CanBus, CanBusError, CanFrame, RxFrame};
-use rt_core::config::{AgentConfig, ConfigError, KnowledgeBase};
+use rt_core::config::{AgentConfig, ConfigError, KnowledgeBase, PrioritySource};
 use rt_core::cycle::{CycleBody, RtSettings, RunReport, now_ns, spawn_rt};
 use rt_core::frames::{AgentStatus, Header};
 use rt_core::odometry::Pose2;
@@ -226,6 +226,7 @@ pub fn plan(options: Options) -> Result<Plan, RunError> {
             });
         }
         agent.priority = Some(p);
+        agent.priority_source = PrioritySource::Explicit;
     }
     if let Some(c) = options.cpu {
         agent.cpu = Some(c);
@@ -274,6 +275,7 @@ impl Plan {
         RtSettings {
             priority: a.priority,
             cpu: a.cpu,
+            budget_ns: a.budget_ns,
             ..RtSettings::new((1e9 / self.rate_hz()).round() as u64)
         }
     }
@@ -295,12 +297,20 @@ impl Plan {
             .as_ref()
             .map(|p| format!(", recording to {}", p.display()))
             .unwrap_or_default();
-        let rt = match (a.priority, a.cpu) {
-            (Some(p), Some(c)) => format!("SCHED_FIFO {p} on CPU {c}"),
-            (Some(p), None) => format!("SCHED_FIFO {p}"),
+        let source = match a.priority_source {
+            PrioritySource::RateMonotonic => " (rate-monotonic)",
+            PrioritySource::Explicit => " (given)",
+            PrioritySource::None => "",
+        };
+        let mut rt = match (a.priority, a.cpu) {
+            (Some(p), Some(c)) => format!("SCHED_FIFO {p}{source} on CPU {c}"),
+            (Some(p), None) => format!("SCHED_FIFO {p}{source}"),
             (None, Some(c)) => format!("CPU {c}"),
             (None, None) => "default scheduling".to_owned(),
         };
+        if let Some(b) = a.budget_ns {
+            rt.push_str(&format!(", compute budget {} µs", b / 1000));
+        }
         let pose = match o.role {
             Role::Base => {
                 let p = o.initial_pose;
@@ -442,6 +452,7 @@ struct StatusPublisher {
     counters: Arc<LayerCounters>,
     sender: u32,
     bus_load: f64,
+    priority: u32,
     seq: u64,
 }
 
@@ -451,6 +462,7 @@ impl StatusPublisher {
         let mut s = AgentStatus {
             header: Header::new(self.sender, self.seq, now_ns()),
             bus_load: self.bus_load,
+            priority: self.priority,
             ..AgentStatus::default()
         };
         self.stats.snapshot().fill_status(&mut s);
@@ -517,6 +529,7 @@ fn execute_layer<L: FromKnowledgeBase>(
         counters: Arc::clone(&counters),
         sender,
         bus_load: load.load,
+        priority: u32::from(settings.priority.unwrap_or(0)),
         seq: 0,
     };
 

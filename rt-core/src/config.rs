@@ -62,10 +62,29 @@ pub struct AgentConfig {
     pub host: Host,
     /// Loop rate (Hz), for agents with a realtime loop.
     pub rate_hz: Option<f64>,
-    /// SCHED_FIFO priority (1..=99), for agents with a realtime loop.
+    /// SCHED_FIFO priority (1..=99), for agents with a realtime loop: the file's value, or
+    /// for the operative loops without one, rate-monotonic (see [`PrioritySource`]).
     pub priority: Option<u8>,
+    /// Where `priority` came from.
+    pub priority_source: PrioritySource,
     /// CPU to pin the loop thread to.
     pub cpu: Option<usize>,
+    /// Worst-case compute time of one cycle (ns), for agents with a realtime loop: cycles
+    /// over it are counted apart from the overruns.
+    pub budget_ns: Option<u64>,
+}
+
+/// Where an agent's SCHED_FIFO priority came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum PrioritySource {
+    /// No priority (not a realtime agent, or none asked).
+    #[default]
+    None,
+    /// Given in the knowledge base.
+    Explicit,
+    /// Rate-monotonic: `realtime.top_priority` for the faster operative loop, one less for
+    /// the slower (so the two loops can share one core).
+    RateMonotonic,
 }
 
 impl AgentConfig {
@@ -393,6 +412,7 @@ mod raw {
     pub struct File {
         robot: Robot,
         agents: Agents,
+        realtime: Option<Realtime>,
         can: Can,
         base: Base,
         arm: Arm,
@@ -409,12 +429,19 @@ mod raw {
 
     #[derive(Deserialize)]
     #[serde(deny_unknown_fields)]
+    struct Realtime {
+        top_priority: u8,
+    }
+
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
     struct Agent {
         id: u32,
         host: Host,
         rate_hz: Option<f64>,
         priority: Option<u8>,
         cpu: Option<usize>,
+        budget_us: Option<f64>,
     }
 
     #[derive(Deserialize)]
@@ -563,12 +590,42 @@ mod raw {
                 format!("{c} is not a CPU number"),
             );
         }
+        let budget_ns = a.budget_us.map(|b| {
+            v.range(&format!("agents.{name}.budget_us"), b, 1.0, 1e6);
+            (b * 1e3).round() as u64
+        });
         AgentConfig {
             id: a.id,
             host: a.host,
             rate_hz: a.rate_hz,
             priority: a.priority,
+            priority_source: if a.priority.is_some() {
+                super::PrioritySource::Explicit
+            } else {
+                super::PrioritySource::None
+            },
             cpu: a.cpu,
+            budget_ns,
+        }
+    }
+
+    /// Rate-monotonic priorities for the operative loops the file gives none: the faster
+    /// loop gets `top`, the slower `top − 1` (equal rates: both `top`).
+    fn rate_monotonic(olmra: &mut AgentConfig, olara: &mut AgentConfig, top: u8) {
+        let (rb, ra) = (olmra.rate_hz.unwrap_or(0.0), olara.rate_hz.unwrap_or(0.0));
+        let low = top.saturating_sub(1).max(1);
+        let (pb, pa) = if rb > ra {
+            (top, low)
+        } else if ra > rb {
+            (low, top)
+        } else {
+            (top, top)
+        };
+        for (a, p) in [(olmra, pb), (olara, pa)] {
+            if a.priority.is_none() {
+                a.priority = Some(p);
+                a.priority_source = super::PrioritySource::RateMonotonic;
+            }
         }
     }
 
@@ -584,7 +641,7 @@ mod raw {
                 v.fail("robot.id", format!("`{}` must be non-empty ASCII letters, digits, `_` or `-` (it goes into service names)", r.id));
             }
             let a = self.agents;
-            let agents = super::Agents {
+            let mut agents = super::Agents {
                 sa: agent(v, "sa", a.sa, false),
                 plmra: agent(v, "plmra", a.plmra, false),
                 plara: agent(v, "plara", a.plara, false),
@@ -592,6 +649,14 @@ mod raw {
                 olara: agent(v, "olara", a.olara, true),
                 sim_plant: agent(v, "sim_plant", a.sim_plant, true),
             };
+            let top = self.realtime.map_or(80, |r| r.top_priority);
+            if !(2..=99).contains(&top) {
+                v.fail(
+                    "realtime.top_priority",
+                    format!("{top} is not a SCHED_FIFO priority that leaves one below it (2..=99)"),
+                );
+            }
+            rate_monotonic(&mut agents.olmra, &mut agents.olara, top.clamp(2, 99));
             let ids = [
                 agents.sa.id,
                 agents.plmra.id,
@@ -953,8 +1018,33 @@ mod tests {
         let text = EMBEDDED_ROBUTER.replace("q_min_deg = [-95,", "q_min_deg = [100,");
         let e = parse(&text).unwrap_err();
         assert_eq!(e.key, "arm.joints.q_min_deg[0]", "{e}");
-        let text = EMBEDDED_ROBUTER.replace("priority = 80", "priority = 0");
+        let text = EMBEDDED_ROBUTER.replace("rate_hz = 200\n", "rate_hz = 200\npriority = 0\n");
         assert_eq!(parse(&text).unwrap_err().key, "agents.olmra.priority");
+        let text = EMBEDDED_ROBUTER.replace("budget_us = 250", "budget_us = -1");
+        assert_eq!(parse(&text).unwrap_err().key, "agents.olmra.budget_us");
+    }
+
+    #[test]
+    fn operative_loops_get_rate_monotonic_priorities_unless_given() {
+        let kb = KnowledgeBase::embedded();
+        let (b, a) = (&kb.agents.olmra, &kb.agents.olara);
+        assert!(a.rate_hz > b.rate_hz, "the embedded arm loop is the faster");
+        assert_eq!((a.priority, b.priority), (Some(80), Some(79)));
+        assert_eq!(a.priority_source, PrioritySource::RateMonotonic);
+        assert_eq!((b.budget_ns, a.budget_ns), (Some(250_000), Some(100_000)));
+        // Faster base: the order turns round.
+        let text = EMBEDDED_ROBUTER.replace("rate_hz = 200\n", "rate_hz = 1000\n");
+        let kb = parse(&text).unwrap();
+        assert_eq!(
+            (kb.agents.olmra.priority, kb.agents.olara.priority),
+            (Some(80), Some(79))
+        );
+        // A priority given in the file wins.
+        let text = EMBEDDED_ROBUTER.replace("rate_hz = 200\n", "rate_hz = 200\npriority = 90\n");
+        let kb = parse(&text).unwrap();
+        assert_eq!(kb.agents.olmra.priority, Some(90));
+        assert_eq!(kb.agents.olmra.priority_source, PrioritySource::Explicit);
+        assert_eq!(kb.agents.olara.priority, Some(80));
     }
 
     #[test]

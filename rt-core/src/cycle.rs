@@ -92,6 +92,9 @@ pub struct RtSettings {
     pub hold_dma_latency: bool,
     /// Stop after this many cycles (tests, benches); `None` runs until the stop flag.
     pub max_cycles: Option<u64>,
+    /// The compute budget of one cycle (ns): longer cycles are counted apart from the
+    /// overruns (`CycleStats::over_budget`); `None` counts nothing.
+    pub budget_ns: Option<u64>,
 }
 
 impl RtSettings {
@@ -106,6 +109,7 @@ impl RtSettings {
             prefault_stack_bytes: 256 << 10,
             hold_dma_latency: true,
             max_cycles: None,
+            budget_ns: None,
         }
     }
 
@@ -540,6 +544,7 @@ pub fn run_cycle(
     let period = s.period_ns;
     let max_cycles = s.max_cycles.unwrap_or(u64::MAX);
     stats.set_period_ns(period);
+    stats.set_budget_ns(s.budget_ns.unwrap_or(0));
 
     let mut cycles = 0u64;
     let mut overruns = 0u64;

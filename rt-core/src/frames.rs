@@ -143,6 +143,11 @@ pub struct BaseState {
     pub last_cmd_seq: u64,
     /// Request id of the current target (0 if none).
     pub request_id: u64,
+    /// Why the last refused command was refused (a [`Detail`](crate::requests::Detail)
+    /// code; 0 before the first refusal).
+    pub last_rejection: u32,
+    /// Reserved, 0.
+    pub _reserved: u32,
 }
 
 /// A command to OLMRA.
@@ -196,8 +201,9 @@ pub struct ArmState {
     pub mode: u32,
     /// Status bits (see [`status`]).
     pub flags: u32,
-    /// Reserved, 0.
-    pub _reserved: u32,
+    /// Why the last refused command was refused (a [`Detail`](crate::requests::Detail)
+    /// code; 0 before the first refusal).
+    pub last_rejection: u32,
     /// Commands rejected since start.
     pub rejected: u64,
     /// `seq` of the last command accepted.
@@ -310,6 +316,15 @@ pub struct AgentStatus {
     pub realtime: u32,
     /// Operating mode (a [`Mode`](crate::requests::Mode) code).
     pub mode: u32,
+    /// The layer's compute budget per cycle (ns, `agents.<layer>.budget_us`); 0 if none.
+    pub budget_ns: u64,
+    /// Cycles whose compute time exceeded the budget (counted apart from overruns).
+    pub over_budget: u64,
+    /// Why the last refused command was refused (a [`Detail`](crate::requests::Detail)
+    /// code; 0 before the first refusal).
+    pub last_rejection: u32,
+    /// The SCHED_FIFO priority the loop asked for (0: none).
+    pub priority: u32,
 }
 
 /// One frame on the simulated CAN bus (iceoryx2 transport of [`CanFrame`]).

@@ -305,6 +305,8 @@ pub struct CycleStats {
     compute: AtomicHistogram,
     cycles: AtomicU64,
     overruns: AtomicU64,
+    over_budget: AtomicU64,
+    budget_ns: AtomicU64,
     period_ns: AtomicU64,
     realtime: AtomicBool,
 }
@@ -322,6 +324,26 @@ impl CycleStats {
         self.wakeup.record(wakeup_ns);
         self.compute.record(compute_ns);
         self.cycles.fetch_add(1, Relaxed);
+        let budget = self.budget_ns.load(Relaxed);
+        if budget > 0 && compute_ns > budget {
+            self.over_budget.fetch_add(1, Relaxed);
+        }
+    }
+
+    /// Sets the compute budget of one cycle (ns; 0: none): a cycle whose body takes longer
+    /// is counted in [`over_budget`](Self::over_budget), apart from the overruns.
+    pub fn set_budget_ns(&self, budget_ns: u64) {
+        self.budget_ns.store(budget_ns, Relaxed);
+    }
+
+    /// The compute budget of one cycle (ns; 0: none).
+    pub fn budget_ns(&self) -> u64 {
+        self.budget_ns.load(Relaxed)
+    }
+
+    /// Cycles whose body took longer than the budget, since start or the last reset.
+    pub fn over_budget(&self) -> u64 {
+        self.over_budget.load(Relaxed)
     }
 
     /// Counts `n` missed deadlines.
@@ -377,6 +399,7 @@ impl CycleStats {
         self.compute.reset();
         self.cycles.store(0, Relaxed);
         self.overruns.store(0, Relaxed);
+        self.over_budget.store(0, Relaxed);
     }
 
     /// Reads everything (allocates; for the publishing thread).
@@ -388,6 +411,8 @@ impl CycleStats {
             realtime: self.realtime(),
             cycles: self.cycles(),
             overruns: self.overruns(),
+            budget_ns: self.budget_ns(),
+            over_budget: self.over_budget(),
             wakeup: wakeup.percentiles(),
             compute: compute.percentiles(),
             samples: wakeup.len(),
@@ -406,6 +431,10 @@ pub struct LoopStatsSnapshot {
     pub cycles: u64,
     /// Deadlines missed.
     pub overruns: u64,
+    /// The compute budget of one cycle (ns; 0: none).
+    pub budget_ns: u64,
+    /// Cycles whose body took longer than the budget.
+    pub over_budget: u64,
     /// Wake-up latency (actual wake − deadline), ns.
     pub wakeup: Percentiles,
     /// Compute time of the cycle body, ns.
@@ -433,6 +462,8 @@ impl LoopStatsSnapshot {
         status.period_ns = self.period_ns;
         status.cycles = self.cycles;
         status.overruns = self.overruns;
+        status.budget_ns = self.budget_ns;
+        status.over_budget = self.over_budget;
         status.wakeup_ns = self.wakeup_ns();
         status.compute_ns = self.compute_ns();
         status.realtime = u32::from(self.realtime);
@@ -469,7 +500,16 @@ impl fmt::Display for LoopStatsSnapshot {
             Micros(c.p50),
             Micros(c.p99),
             Micros(c.max),
-        )
+        )?;
+        if self.budget_ns > 0 {
+            write!(
+                f,
+                ", {} over the {} µs budget",
+                self.over_budget,
+                Micros(self.budget_ns)
+            )?;
+        }
+        Ok(())
     }
 }
 
@@ -677,6 +717,8 @@ mod tests {
             realtime: true,
             cycles: 5000,
             overruns: 1,
+            budget_ns: 0,
+            over_budget: 0,
             wakeup: Percentiles {
                 min: 1_240,
                 p50: 20_300,
@@ -698,5 +740,32 @@ mod tests {
             "5000 cycles, 1 overruns, wake-up µs min/p50/p99/p99.9/max \
              1.2/20.3/70.1/120.0/6000.0, compute µs p50/p99/max 3.4/5.7/8.9"
         );
+        let with_budget = LoopStatsSnapshot {
+            budget_ns: 250_000,
+            over_budget: 3,
+            ..snap
+        };
+        assert!(
+            with_budget
+                .to_string()
+                .ends_with(", 3 over the 250.0 µs budget"),
+            "{with_budget}"
+        );
+    }
+
+    #[test]
+    fn cycles_over_the_budget_are_counted_apart() {
+        let s = CycleStats::new();
+        s.record_cycle(1_000, 400_000);
+        assert_eq!(s.over_budget(), 0, "no budget, nothing counted");
+        s.set_budget_ns(250_000);
+        s.record_cycle(1_000, 250_000);
+        s.record_cycle(1_000, 250_001);
+        s.record_cycle(1_000, 3_000_000);
+        assert_eq!((s.over_budget(), s.overruns()), (2, 0));
+        let snap = s.snapshot();
+        assert_eq!((snap.budget_ns, snap.over_budget), (250_000, 2));
+        s.reset();
+        assert_eq!(s.over_budget(), 0);
     }
 }

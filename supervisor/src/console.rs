@@ -493,8 +493,23 @@ pub fn arm_line(s: &ArmState) -> String {
 /// One line of loop statistics of an operative layer (µs).
 pub fn status_line(name: &str, s: &AgentStatus) -> String {
     let us = |ns: u64| ns as f64 / 1000.0;
+    let budget = if s.budget_ns > 0 {
+        format!("  over {:.0} µs budget {}", us(s.budget_ns), s.over_budget)
+    } else {
+        String::new()
+    };
+    let rejection = if s.last_rejection != 0 {
+        format!("  last refusal: {}", detail_name(s.last_rejection))
+    } else {
+        String::new()
+    };
+    let rt = match (s.realtime != 0, s.priority) {
+        (true, p) if p > 0 => format!("RT FIFO {p}"),
+        (true, _) => "RT".to_owned(),
+        (false, _) => "not RT".to_owned(),
+    };
     format!(
-        "{name:5} {:.0} Hz  cycles {}  overruns {}  wake p50 {:.1} p99 {:.1} max {:.1} µs  compute p50 {:.1} max {:.1} µs  CAN rx {} tx {} err {}  bus {:.1}%  {}",
+        "{name:5} {:.0} Hz  cycles {}  overruns {}{budget}  wake p50 {:.1} p99 {:.1} max {:.1} µs  compute p50 {:.1} p99 {:.1} max {:.1} µs  CAN rx {} tx {} err {}  bus {:.1}%  {rt}{rejection}",
         if s.period_ns > 0 {
             1e9 / s.period_ns as f64
         } else {
@@ -506,11 +521,11 @@ pub fn status_line(name: &str, s: &AgentStatus) -> String {
         us(s.wakeup_ns[2]),
         us(s.wakeup_ns[4]),
         us(s.compute_ns[0]),
+        us(s.compute_ns[1]),
         us(s.compute_ns[2]),
         s.can_rx,
         s.can_tx,
         s.can_errors,
         s.bus_load * 100.0,
-        if s.realtime != 0 { "RT" } else { "not RT" }
     )
 }

@@ -8,7 +8,7 @@
 use rt_core::config::KnowledgeBase;
 use rt_core::frames::{ArmCommand, ArmState, BaseCommand, Header, PlantTruth, agent, status};
 use rt_core::odometry::{Pose2, wrap_angle};
-use rt_core::requests::{ArmCmdKind, BaseCmdKind, Mode};
+use rt_core::requests::{ArmCmdKind, BaseCmdKind, Detail, Mode};
 use rt_core::services::{
     self, ArmCommandTopic, ArmStateTopic, BaseCommandTopic, BaseStateTopic, PlantTruthTopic,
 };
@@ -376,76 +376,134 @@ fn bad_commands_are_rejected_counted_and_nothing_moves() {
     wait_for::<ArmStateTopic>(&arm_sub, Duration::from_secs(20), |_| true).unwrap();
     let t0 = wait_for::<PlantTruthTopic>(&truth_sub, Duration::from_secs(5), |_| true).unwrap();
 
-    let t = now_ns();
-    let h = |seq| Header::new(agent::HARNESS, seq, t);
-    let bad_base = [
-        BaseCommand {
-            header: h(1),
-            kind: BaseCmdKind::Velocity.code(),
-            v: f64::NAN,
-            ..Default::default()
-        },
-        BaseCommand {
-            header: h(2),
-            kind: BaseCmdKind::Velocity.code(),
-            v: 50.0,
-            ..Default::default()
-        },
-        BaseCommand {
-            header: Header::new(agent::HARNESS, 3, t.saturating_sub(5_000_000_000)),
-            kind: BaseCmdKind::Velocity.code(),
-            v: 0.2,
-            ..Default::default()
-        },
-        BaseCommand {
-            header: h(4),
-            kind: 99,
-            v: 0.2,
-            ..Default::default()
-        },
-        BaseCommand {
-            header: h(5),
-            kind: BaseCmdKind::Target.code(),
-            target: [f64::INFINITY, 0.0, 0.0],
-            ..Default::default()
-        },
+    // Ready: every card heard (no CARD_SILENT), so a refusal is the command's own fault.
+    let ready = |flags: u32| flags & status::CARD_SILENT == 0;
+    wait_for::<BaseStateTopic>(&base_sub, Duration::from_secs(20), |s| ready(s.flags))
+        .expect("OLMRA hears its card");
+    wait_for::<ArmStateTopic>(&arm_sub, Duration::from_secs(20), |s| ready(s.flags))
+        .expect("OLARA hears its cards");
+    // Each command is stamped when it is sent (the stale one 5 s before), and each has
+    // the one reason it must be refused for.
+    let fresh = |seq| Header::new(agent::HARNESS, seq, now_ns());
+    type MakeBase = fn(Header) -> BaseCommand;
+    type MakeArm = fn(Header) -> ArmCommand;
+    let bad_base: [(MakeBase, i64, Detail); 5] = [
+        (
+            |header| BaseCommand {
+                header,
+                kind: BaseCmdKind::Velocity.code(),
+                v: f64::NAN,
+                ..Default::default()
+            },
+            0,
+            Detail::NotFinite,
+        ),
+        (
+            |header| BaseCommand {
+                header,
+                kind: BaseCmdKind::Velocity.code(),
+                v: 50.0,
+                ..Default::default()
+            },
+            0,
+            Detail::OutOfRange,
+        ),
+        (
+            |header| BaseCommand {
+                header,
+                kind: BaseCmdKind::Velocity.code(),
+                v: 0.2,
+                ..Default::default()
+            },
+            -5_000_000_000,
+            Detail::Stale,
+        ),
+        (
+            |header| BaseCommand {
+                header,
+                kind: 99,
+                v: 0.2,
+                ..Default::default()
+            },
+            0,
+            Detail::UnknownKind,
+        ),
+        (
+            |header| BaseCommand {
+                header,
+                kind: BaseCmdKind::Target.code(),
+                target: [f64::INFINITY, 0.0, 0.0],
+                ..Default::default()
+            },
+            0,
+            Detail::NotFinite,
+        ),
     ];
-    let bad_arm = [
-        ArmCommand {
-            header: h(1),
-            kind: ArmCmdKind::Velocity.code(),
-            qd: [f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0],
-            ..Default::default()
-        },
-        ArmCommand {
-            header: h(2),
-            kind: ArmCmdKind::Target.code(),
-            q: [0.0, 0.0, 3.0, 0.0, 0.0, 0.0],
-            ..Default::default()
-        },
-        ArmCommand {
-            header: h(3),
-            kind: ArmCmdKind::Velocity.code(),
-            qd: [10.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-            ..Default::default()
-        },
-        ArmCommand {
-            header: h(4),
-            kind: 1234,
-            ..Default::default()
-        },
+    let bad_arm: [(MakeArm, Detail); 4] = [
+        (
+            |header| ArmCommand {
+                header,
+                kind: ArmCmdKind::Velocity.code(),
+                qd: [f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0],
+                ..Default::default()
+            },
+            Detail::NotFinite,
+        ),
+        (
+            |header| ArmCommand {
+                header,
+                kind: ArmCmdKind::Target.code(),
+                q: [0.0, 0.0, 3.0, 0.0, 0.0, 0.0],
+                ..Default::default()
+            },
+            Detail::OutOfRange,
+        ),
+        (
+            |header| ArmCommand {
+                header,
+                kind: ArmCmdKind::Velocity.code(),
+                qd: [10.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                ..Default::default()
+            },
+            Detail::OutOfRange,
+        ),
+        (
+            |header| ArmCommand {
+                header,
+                kind: 1234,
+                ..Default::default()
+            },
+            Detail::UnknownKind,
+        ),
     ];
-    for (i, c) in bad_base.iter().enumerate() {
-        services::publish(&base_pub, *c).unwrap();
+    for (i, (make, age, why)) in bad_base.iter().enumerate() {
+        let mut header = fresh(i as u64 + 1);
+        header.stamp_ns = header.stamp_ns.saturating_add_signed(*age);
+        let c = make(header);
+        services::publish(&base_pub, c).unwrap();
         let want = i as u64 + 1;
-        wait_for::<BaseStateTopic>(&base_sub, Duration::from_secs(2), |s| s.rejected >= want)
-            .unwrap_or_else(|| panic!("base command {i} ({c:?}) was not counted as rejected"));
+        let s =
+            wait_for::<BaseStateTopic>(&base_sub, Duration::from_secs(2), |s| s.rejected >= want)
+                .unwrap_or_else(|| panic!("base command {i} ({c:?}) was not counted as rejected"));
+        assert_eq!(
+            (s.rejected, s.last_rejection),
+            (want, why.code()),
+            "base command {i} ({c:?}) refused for {}",
+            Detail::try_from(s.last_rejection).map_or("?", Detail::name)
+        );
     }
-    for (i, c) in bad_arm.iter().enumerate() {
-        services::publish(&arm_pub, *c).unwrap();
+    for (i, (make, why)) in bad_arm.iter().enumerate() {
+        let c = make(fresh(i as u64 + 1));
+        services::publish(&arm_pub, c).unwrap();
         let want = i as u64 + 1;
-        wait_for::<ArmStateTopic>(&arm_sub, Duration::from_secs(2), |s| s.rejected >= want)
+        let s = wait_for::<ArmStateTopic>(&arm_sub, Duration::from_secs(2), |s| s.rejected >= want)
             .unwrap_or_else(|| panic!("arm command {i} ({c:?}) was not counted as rejected"));
+        assert_eq!(
+            (s.rejected, s.last_rejection),
+            (want, why.code()),
+            "arm command {i} ({c:?}) refused for {}",
+            Detail::try_from(s.last_rejection).map_or("?", Detail::name)
+        );
     }
     std::thread::sleep(Duration::from_millis(300));
     let b = services::take_newest(&base_sub).unwrap();
