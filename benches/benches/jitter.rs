@@ -1,8 +1,9 @@
-//! `jitter` bench: wake-up latency of the real operative loops beside cyclictest (see
-//! `benches::jitter`).
+//! `jitter` bench: the deployed OLMRA and OLARA processes at work, their wake-up latency and
+//! compute time beside cyclictest (see `benches::jitter`).
 //!
+//! `cargo build --release -p robot` first (the launcher it starts), then
 //! `cargo bench -p benches --bench jitter -- [--quick] [--period-us 1000] [--duration 60]
-//! [--priority 80] [--cpu 1] [--load]`.
+//! [--priority P] [--base-priority P] [--arm-priority P] [--cpu N] [--load] [--idle]`.
 
 use benches::args::BenchArgs;
 use benches::{jitter, load};

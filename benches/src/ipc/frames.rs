@@ -2,7 +2,7 @@
 //! camera frame (rt-core has none yet) with its topic, both written in place into loaned
 //! samples. The camera frame is written whole: every pixel gets the test pattern of its
 //! sequence number ([`paint`]), and the receiver reads every pixel ([`checksum`]) and checks
-//! it against the pattern ([`PixelCheck`]) before it answers.
+//! it against the pattern ([`verify`]) before it answers.
 
 use super::LinkError;
 use iceoryx2::prelude::ZeroCopySend;
@@ -18,8 +18,6 @@ pub const CAMERA_WIDTH: u32 = 640;
 pub const CAMERA_HEIGHT: u32 = 480;
 /// Bytes of 8-bit pixels in one image.
 pub const CAMERA_PIXELS: usize = (CAMERA_WIDTH * CAMERA_HEIGHT) as usize;
-/// Bytes of one image row.
-pub const CAMERA_ROW: usize = CAMERA_WIDTH as usize;
 
 /// A 640×480 8-bit grey image with the usual header: 307,200 bytes of pixels.
 #[repr(C)]
@@ -47,7 +45,7 @@ pub const CAMERA_PIXELS_OFFSET: usize = std::mem::offset_of!(CameraFrame, pixels
 const _: () = assert!(
     size_of::<CameraFrame>() == size_of::<Header>() + 4 + 4 + 8 + CAMERA_PIXELS
         && CAMERA_PIXELS_OFFSET == size_of::<Header>() + 16
-        && CAMERA_ROW.is_multiple_of(8)
+        && CAMERA_PIXELS.is_multiple_of(8)
 );
 
 /// The bench's camera topic, opened through `rt_core::services` like every other topic.
@@ -83,81 +81,67 @@ impl Pixel for MaybeUninit<u8> {
     }
 }
 
-/// Writes the test pattern of frame `seq` into an image, every pixel once:
-/// pixel (x, y) = (x + y + seq) mod 256. Cheap (a vectorised add per 16 or 32 pixels), and
-/// different for every frame, so a stale or half-written image fails [`PixelCheck`].
+/// Odd multiplier that spreads sequence numbers over the 64-bit words of the pattern.
+const SEQ_MUL: u64 = 0x9E37_79B9_7F4A_7C15;
+
+/// Writes the test pattern of frame `seq` into an image, every pixel once: the `w`-th
+/// group of 8 pixels holds the little-endian word `seq·K + w` (wrapping; `K` odd). Cheap (a
+/// vectorised add per 16 pixels, like a `memset`), different in every pixel group from
+/// one frame to the next, and with a checksum known in closed form ([`expected_checksum`]).
 #[inline(never)]
 pub fn paint<P: Pixel>(dst: &mut [P], seq: u64) {
-    debug_assert_eq!(dst.len(), CAMERA_PIXELS);
-    let s = seq as u8;
-    for (y, row) in dst.chunks_exact_mut(CAMERA_ROW).enumerate() {
-        let base = s.wrapping_add(y as u8);
-        for (x, px) in row.iter_mut().enumerate() {
-            px.set(base.wrapping_add(x as u8));
+    debug_assert!(dst.len().is_multiple_of(8));
+    let base = seq.wrapping_mul(SEQ_MUL);
+    for (w, group) in dst.chunks_exact_mut(8).enumerate() {
+        let word = base.wrapping_add(w as u64).to_le_bytes();
+        for (px, b) in group.iter_mut().zip(word) {
+            px.set(b);
         }
     }
 }
 
-/// Reads every pixel: the wrapping sum of the image taken as little-endian `u64` words.
+/// Reads every pixel: the wrapping sum of the image taken as little-endian `u64` words
+/// (a tail of fewer than 8 bytes is left out; images are whole words). Eight independent
+/// sums over 64-byte blocks keep the adds off the critical path.
 #[inline(never)]
 pub fn checksum(pixels: &[u8]) -> u64 {
-    pixels
-        .chunks_exact(8)
-        .map(|w| u64::from_le_bytes([w[0], w[1], w[2], w[3], w[4], w[5], w[6], w[7]]))
+    let word = |w: &[u8]| u64::from_le_bytes([w[0], w[1], w[2], w[3], w[4], w[5], w[6], w[7]]);
+    let mut lanes = [0u64; 8];
+    let blocks = pixels.chunks_exact(64);
+    let tail = blocks.remainder();
+    for b in blocks {
+        for (lane, w) in lanes.iter_mut().zip(b.chunks_exact(8)) {
+            *lane = lane.wrapping_add(word(w));
+        }
+    }
+    tail.chunks_exact(8)
+        .map(word)
+        .chain(lanes)
         .fold(0, u64::wrapping_add)
 }
 
-/// The checksum [`paint`] gives for each sequence number (the pattern repeats every 256
-/// frames), computed once so that checking a frame costs one lookup after its checksum.
-#[derive(Debug, Clone)]
-pub struct PixelCheck {
-    frame_sum: [u64; 256],
+/// The checksum of a camera image painted for `seq`: with n = 38,400 words,
+/// n·seq·K + n(n−1)/2 (wrapping). Any k < 2^55 groups of pixels left from frame `s'` change
+/// it by k·(s − s')·K ≠ 0 (mod 2^64) for s − s' < 2^55: a stale or partly written image is
+/// always found.
+pub fn expected_checksum(seq: u64) -> u64 {
+    const WORDS: u64 = (CAMERA_PIXELS / 8) as u64;
+    WORDS
+        .wrapping_mul(seq.wrapping_mul(SEQ_MUL))
+        .wrapping_add(WORDS * (WORDS - 1) / 2)
 }
 
-impl PixelCheck {
-    /// Computes the table: the checksum of a row depends only on its first pixel, and a
-    /// frame's is the sum of its rows' (rows start on a word boundary).
-    pub fn new() -> Self {
-        let mut row_sum = [0u64; 256];
-        let mut row = [0u8; CAMERA_ROW];
-        for (c, sum) in row_sum.iter_mut().enumerate() {
-            for (x, px) in row.iter_mut().enumerate() {
-                *px = (c as u8).wrapping_add(x as u8);
-            }
-            *sum = checksum(&row);
-        }
-        let mut frame_sum = [0u64; 256];
-        for (s, sum) in frame_sum.iter_mut().enumerate() {
-            *sum = (0..CAMERA_HEIGHT as usize)
-                .map(|y| row_sum[(s + y) % 256])
-                .fold(0, u64::wrapping_add);
-        }
-        Self { frame_sum }
-    }
-
-    /// The checksum of the pattern of frame `seq`.
-    pub fn expected(&self, seq: u64) -> u64 {
-        self.frame_sum[(seq % 256) as usize]
-    }
-
-    /// Reads every pixel of `pixels` and compares with the pattern of `seq`; returns the
-    /// time the reading took (ns).
-    #[inline]
-    pub fn verify(&self, pixels: &[u8], seq: u64) -> Result<u64, LinkError> {
-        let t0 = now_ns();
-        let sum = checksum(pixels);
-        let ns = now_ns() - t0;
-        if sum == self.expected(seq) {
-            Ok(ns)
-        } else {
-            Err(LinkError::Corrupt)
-        }
-    }
-}
-
-impl Default for PixelCheck {
-    fn default() -> Self {
-        Self::new()
+/// Reads every pixel of a camera image and compares with the pattern of `seq`; returns
+/// the time the reading took (ns), [`LinkError::Corrupt`] when it does not match.
+#[inline]
+pub fn verify(pixels: &[u8], seq: u64) -> Result<u64, LinkError> {
+    let t0 = now_ns();
+    let sum = checksum(pixels);
+    let ns = now_ns() - t0;
+    if pixels.len() == CAMERA_PIXELS && sum == expected_checksum(seq) {
+        Ok(ns)
+    } else {
+        Err(LinkError::Corrupt)
     }
 }
 
@@ -201,7 +185,7 @@ pub trait PingFrame: Debug + ZeroCopySend + Copy + 'static {
     fn write(dst: &mut MaybeUninit<Self>, seq: u64, report_ns: u64) -> u64;
     /// Reads the frame in place (every pixel of an image) and checks it; returns the time
     /// this took and the pixel work the sender reported (ns).
-    fn check(&self, check: &PixelCheck) -> Result<(u64, u64), LinkError>;
+    fn check(&self) -> Result<(u64, u64), LinkError>;
 }
 
 impl PingFrame for BaseState {
@@ -217,7 +201,7 @@ impl PingFrame for BaseState {
         0
     }
 
-    fn check(&self, _check: &PixelCheck) -> Result<(u64, u64), LinkError> {
+    fn check(&self) -> Result<(u64, u64), LinkError> {
         Ok((0, 0))
     }
 }
@@ -253,8 +237,8 @@ impl PingFrame for CameraFrame {
         ns
     }
 
-    fn check(&self, check: &PixelCheck) -> Result<(u64, u64), LinkError> {
-        let own = check.verify(&self.pixels, self.header.seq)?;
+    fn check(&self) -> Result<(u64, u64), LinkError> {
+        let own = verify(&self.pixels, self.header.seq)?;
         Ok((own, self.pixel_ns))
     }
 }
@@ -264,30 +248,41 @@ mod tests {
     use super::*;
 
     #[test]
-    fn pattern_checks_and_differs_from_frame_to_frame() {
-        let check = PixelCheck::new();
+    fn pattern_checks_and_finds_stale_pixels() {
         let mut img = vec![0u8; CAMERA_PIXELS];
         for seq in [0u64, 1, 2, 255, 256, 1_000_001, u64::MAX] {
             paint(&mut img[..], seq);
-            assert_eq!(img[0], seq as u8);
-            assert_eq!(img[CAMERA_ROW + 3], (seq as u8).wrapping_add(4));
-            assert_eq!(checksum(&img), check.expected(seq), "seq {seq}");
-            assert!(check.verify(&img, seq).is_ok());
-            assert_eq!(check.verify(&img, seq + 1), Err(LinkError::Corrupt));
+            assert_eq!(img[..8], seq.wrapping_mul(SEQ_MUL).to_le_bytes());
+            assert_eq!(checksum(&img), expected_checksum(seq), "seq {seq}");
+            assert!(verify(&img, seq).is_ok());
+            assert_eq!(verify(&img, seq.wrapping_add(1)), Err(LinkError::Corrupt));
         }
-        // Any one pixel left from an earlier frame is found.
-        paint(&mut img[..], 7);
-        img[CAMERA_PIXELS - 1] = img[CAMERA_PIXELS - 1].wrapping_sub(1);
-        assert_eq!(check.verify(&img, 7), Err(LinkError::Corrupt));
-        // Consecutive frames never share a checksum.
-        for s in 0..256u64 {
-            assert_ne!(check.expected(s), check.expected(s + 1), "{s}");
+        // Any pixels left from the previous frame are found: one, one group, half.
+        let mut old = vec![0u8; CAMERA_PIXELS];
+        paint(&mut old[..], 6);
+        for stale in [1, 8, CAMERA_PIXELS / 2, CAMERA_PIXELS - 1] {
+            paint(&mut img[..], 7);
+            img[..stale].copy_from_slice(&old[..stale]);
+            assert_eq!(verify(&img, 7), Err(LinkError::Corrupt), "{stale} stale");
+        }
+        // No two of many consecutive frames share a checksum.
+        let mut sums: Vec<u64> = (0..100_000).map(expected_checksum).collect();
+        sums.sort_unstable();
+        sums.dedup();
+        assert_eq!(sums.len(), 100_000);
+        // The sum does not depend on how the words are grouped.
+        let plain = |b: &[u8]| {
+            b.chunks_exact(8)
+                .map(|w| u64::from_le_bytes(w.try_into().unwrap()))
+                .fold(0u64, u64::wrapping_add)
+        };
+        for len in [0, 8, 64, 72, 640, 1000, CAMERA_PIXELS] {
+            assert_eq!(checksum(&img[..len]), plain(&img[..len]), "{len}");
         }
     }
 
     #[test]
     fn camera_frame_is_written_whole_in_place() {
-        let check = PixelCheck::new();
         let mut f = Box::<CameraFrame>::new_uninit();
         CameraFrame::write(&mut f, 42, 1000);
         // SAFETY: `write` initialised every field and the frame has no padding.
@@ -297,7 +292,7 @@ mod tests {
             (42, CAMERA_WIDTH, CAMERA_HEIGHT)
         );
         assert!(f.pixel_ns >= 1000);
-        let (_, peer) = f.check(&check).unwrap();
+        let (_, peer) = f.check().unwrap();
         assert_eq!(peer, f.pixel_ns);
     }
 }

@@ -5,7 +5,7 @@
 //! variants add an event service of the same name (notify after send) and wait in a
 //! `WaitSet`.
 
-use super::frames::{CameraTopic, PingFrame, PixelCheck, WorkMeter};
+use super::frames::{CameraTopic, PingFrame, WorkMeter};
 use super::{Case, Link, LinkError, Payload, Transport, Wait};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -173,10 +173,9 @@ struct IoxLink<'a, F: PingFrame> {
     events: Option<Events<'a>>,
 }
 
-/// The receiving half of a link: the subscriber, the pixel check and the meter.
+/// The receiving half of a link: the subscriber and the meter.
 struct Inbox<F: PingFrame> {
     subscriber: Sub<F>,
-    check: PixelCheck,
     meter: WorkMeter,
 }
 
@@ -184,7 +183,6 @@ impl<F: PingFrame> Inbox<F> {
     fn new(subscriber: Sub<F>) -> Self {
         Self {
             subscriber,
-            check: PixelCheck::new(),
             meter: WorkMeter::default(),
         }
     }
@@ -199,7 +197,7 @@ impl<F: PingFrame> Inbox<F> {
                     let frame = sample.payload();
                     let seq = frame.seq();
                     if seq >= min {
-                        let (own, peer) = frame.check(&self.check)?;
+                        let (own, peer) = frame.check()?;
                         self.meter.checked(own, peer);
                         return Ok(Some(seq));
                     }

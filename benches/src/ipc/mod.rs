@@ -9,8 +9,10 @@
 //! sender writes every pixel (in place in the loaned sample, into the send buffer for
 //! TCP), the receiver reads and checks every pixel before it answers; both time that
 //! pixel work, so the report can say what share of the round trip it was. Beside them,
-//! [`memcpy`] times the plain copy of the 307,200 pixel bytes.
+//! [`memcpy`] times the plain copy of the 307,200 pixel bytes, and [`floor`] runs the same
+//! camera ping-pong between two threads with no transport at all.
 
+pub mod floor;
 pub mod frames;
 pub mod iox;
 pub mod memcpy;
@@ -219,8 +221,35 @@ pub struct CaseResult {
     pub case: Case,
     /// One-way latencies (half round trips), ns.
     pub one_way: HistogramSnapshot,
+    /// Pixel work per one-way trip (half of both sides' pixel work in a round trip), ns;
+    /// empty for the state frame.
+    pub pixel: HistogramSnapshot,
     /// Totals of the measured round trips (all rounds).
     pub totals: PingStats,
+}
+
+/// Where the ping side records, over all rounds of a case.
+pub struct Recorder {
+    /// One-way latencies (half round trips), ns.
+    pub one_way: AtomicHistogram,
+    /// Pixel work per one-way trip, ns (camera frames only).
+    pub pixel: AtomicHistogram,
+}
+
+impl Recorder {
+    /// Empty histograms.
+    pub fn new() -> Self {
+        Self {
+            one_way: AtomicHistogram::new(),
+            pixel: AtomicHistogram::new(),
+        }
+    }
+}
+
+impl Default for Recorder {
+    fn default() -> Self {
+        Self::new()
+    }
 }
 
 /// Totals of the measured round trips of a case.
@@ -266,12 +295,12 @@ fn round_trip<L: Link + ?Sized>(link: &mut L, seq: u64) -> Result<u64, LinkError
 
 /// The ping side's measurement loop: handshake, warm-up (at most a fifth of the time
 /// budget), then `budget.iterations` round trips (at most `budget.max_ns`) recorded into
-/// `hist` as half round trips; finally tells the pong side to stop. Returns the totals of
-/// the measured round trips.
+/// `rec` as half round trips (and their pixel work); finally tells the pong side to stop.
+/// Returns the totals of the measured round trips.
 pub fn ping<L: Link + ?Sized>(
     link: &mut L,
     budget: &Budget,
-    hist: &AtomicHistogram,
+    rec: &Recorder,
 ) -> Result<PingStats, LinkError> {
     if link.needs_handshake() {
         handshake(link)?;
@@ -291,10 +320,14 @@ pub fn ping<L: Link + ?Sized>(
     for _ in 0..budget.iterations {
         seq += 1;
         let rtt = round_trip(link, seq)?;
-        hist.record(rtt / 2);
+        rec.one_way.record(rtt / 2);
         stats.round_trips += 1;
         stats.measured_ns += rtt;
-        stats.pixel_ns += link.take_work_ns();
+        let work = link.take_work_ns();
+        if work > 0 {
+            rec.pixel.record(work / 2);
+            stats.pixel_ns += work;
+        }
         if now_ns() - start > budget.max_ns {
             break;
         }
@@ -343,13 +376,13 @@ fn run_tag() -> String {
     format!("{}x{}", std::process::id(), now_ns() % 1_000_000)
 }
 
-/// Runs one case: opens this side, starts the pong child, measures into `hist`, reaps the
+/// Runs one case: opens this side, starts the pong child, measures into `rec`, reaps the
 /// child; returns the totals of the measured round trips.
 pub fn run_case(
     case: Case,
     budget: &Budget,
     cpus: Cpus,
-    hist: &AtomicHistogram,
+    rec: &Recorder,
 ) -> Result<PingStats, String> {
     pin(cpus.ping);
     let tag = run_tag();
@@ -373,7 +406,7 @@ pub fn run_case(
             let mut guard = ChildGuard(Some(child));
             let r = tcp::accept(listener, case, REPLY_TIMEOUT_NS)
                 .map_err(|e| format!("TCP accept: {e}"))
-                .and_then(|mut link| ping(&mut link, budget, hist).map_err(|e| e.to_string()));
+                .and_then(|mut link| ping(&mut link, budget, rec).map_err(|e| e.to_string()));
             guard.reap();
             r
         }
@@ -381,7 +414,7 @@ pub fn run_case(
             let r = iox::with_link(case, &tag, iox::Side::Ping, |link| {
                 let child = cmd.spawn().map_err(|e| format!("spawn pong: {e}"))?;
                 let mut guard = ChildGuard(Some(child));
-                let r = ping(link, budget, hist).map_err(|e| e.to_string());
+                let r = ping(link, budget, rec).map_err(|e| e.to_string());
                 guard.reap();
                 r
             });
@@ -453,7 +486,7 @@ impl Drop for ChildGuard {
 }
 
 /// A pair of cases compared in the report: `num / den` at each percentile. A name is a
-/// [`Case`] name or [`memcpy::MEMCPY_CAMERA`].
+/// [`Case`] name, [`memcpy::MEMCPY_CAMERA`] or [`floor::THREADS_CAMERA`].
 #[derive(Debug, Clone)]
 pub struct Comparison {
     /// Key in the JSON (`ratios.<key>`).
@@ -572,6 +605,20 @@ pub fn comparisons() -> Vec<Comparison> {
             Some((true, 2.0)),
         ),
         c(
+            "own_camera_busy_vs_threads",
+            "ours busy, camera / two threads, no transport",
+            "own_camera_busy",
+            floor::THREADS_CAMERA,
+            None,
+        ),
+        c(
+            "threads_camera_vs_memcpy",
+            "two threads, no transport / memcpy",
+            floor::THREADS_CAMERA,
+            memcpy::MEMCPY_CAMERA,
+            None,
+        ),
+        c(
             "own_camera_event_vs_memcpy",
             "ours event, camera / memcpy 307,200 B",
             "own_camera_event",
@@ -640,7 +687,9 @@ mod tests {
 
     #[test]
     fn comparisons_name_real_cases() {
-        let known = |n: &str| Case::parse(n).is_some() || n == memcpy::MEMCPY_CAMERA;
+        let known = |n: &str| {
+            Case::parse(n).is_some() || n == memcpy::MEMCPY_CAMERA || n == floor::THREADS_CAMERA
+        };
         for c in comparisons() {
             assert!(known(c.num), "{}", c.num);
             assert!(known(c.den), "{}", c.den);

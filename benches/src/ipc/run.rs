@@ -2,10 +2,11 @@
 //! table, the pixel-work shares, the ratios and targets, `target/bench-results/ipc.json`
 //! and `ipc.svg`.
 
+use super::floor::{self, THREADS_CAMERA};
 use super::memcpy::{self, MEMCPY_CAMERA};
 use super::{
-    Budget, Case, CaseResult, Cpus, Payload, PingStats, comparisons, meets, pin, row, run_case,
-    target_text,
+    Budget, Case, CaseResult, Cpus, Payload, PingStats, Recorder, comparisons, meets, pin, row,
+    run_case, target_text,
 };
 use crate::args::BenchArgs;
 use crate::plot::{self, Panel, Series};
@@ -66,14 +67,16 @@ pub fn main(args: &BenchArgs) -> i32 {
             .map_or_else(|| "any".to_owned(), |c| c.to_string()),
     );
 
-    let mut cases: Vec<(Case, AtomicHistogram, PingStats)> = Case::all()
+    let mut cases: Vec<(Case, Recorder, PingStats)> = Case::all()
         .into_iter()
         .filter(|c| only.is_none_or(|o| c.name().contains(o)))
-        .map(|c| (c, AtomicHistogram::new(), PingStats::default()))
+        .map(|c| (c, Recorder::new(), PingStats::default()))
         .collect();
-    let memcpy_hist = (cases.iter().any(|(c, ..)| c.payload == Payload::Camera)
-        || only.is_none_or(|o| MEMCPY_CAMERA.contains(o)))
-    .then(AtomicHistogram::new);
+    let camera = cases.iter().any(|(c, ..)| c.payload == Payload::Camera);
+    let memcpy_hist =
+        (camera || only.is_none_or(|o| MEMCPY_CAMERA.contains(o))).then(AtomicHistogram::new);
+    let mut threads = (camera || only.is_none_or(|o| THREADS_CAMERA.contains(o)))
+        .then(|| (Recorder::new(), PingStats::default()));
     let mut failed: Vec<(String, String)> = Vec::new();
     for round in 1..=rounds {
         if let Some(hist) = &memcpy_hist {
@@ -84,17 +87,34 @@ pub fn main(args: &BenchArgs) -> i32 {
                 Us(hist.snapshot().percentiles().p50)
             );
         }
-        for (case, hist, totals) in &mut cases {
+        if let Some((rec, totals)) = &mut threads
+            && !failed.iter().any(|(n, _)| n == THREADS_CAMERA)
+        {
+            match floor::measure(&budget, cpus, rec) {
+                Ok(stats) => {
+                    totals.add(&stats);
+                    println!(
+                        "  round {round}: {THREADS_CAMERA:<22} p50 so far {:>8} µs",
+                        Us(rec.one_way.snapshot().percentiles().p50)
+                    );
+                }
+                Err(e) => {
+                    eprintln!("  round {round}: {THREADS_CAMERA:<22} FAILED: {e}");
+                    failed.push((THREADS_CAMERA.to_owned(), e));
+                }
+            }
+        }
+        for (case, rec, totals) in &mut cases {
             if failed.iter().any(|(n, _)| *n == case.name()) {
                 continue;
             }
-            match run_case(*case, &budget, cpus, hist) {
+            match run_case(*case, &budget, cpus, rec) {
                 Ok(stats) => {
                     totals.add(&stats);
                     println!(
                         "  round {round}: {:<22} p50 so far {:>8} µs",
                         case.name(),
-                        Us(hist.snapshot().percentiles().p50)
+                        Us(rec.one_way.snapshot().percentiles().p50)
                     );
                 }
                 Err(e) => {
@@ -106,16 +126,27 @@ pub fn main(args: &BenchArgs) -> i32 {
     }
     let results: Vec<CaseResult> = cases
         .iter()
-        .filter(|(c, h, _)| !h.is_empty() && !failed.iter().any(|(n, _)| *n == c.name()))
-        .map(|(case, h, totals)| CaseResult {
+        .filter(|(c, r, _)| !r.one_way.is_empty() && !failed.iter().any(|(n, _)| *n == c.name()))
+        .map(|(case, r, totals)| CaseResult {
             case: *case,
-            one_way: h.snapshot(),
+            one_way: r.one_way.snapshot(),
+            pixel: r.pixel.snapshot(),
             totals: *totals,
         })
         .collect();
     let measured = Measured {
         cases: &results,
         memcpy: memcpy_hist.as_ref().map(AtomicHistogram::snapshot),
+        threads: threads
+            .as_ref()
+            .filter(|(r, _)| {
+                !r.one_way.is_empty() && !failed.iter().any(|(n, _)| n == THREADS_CAMERA)
+            })
+            .map(|(r, t)| Floor {
+                one_way: r.one_way.snapshot(),
+                pixel: r.pixel.snapshot(),
+                totals: *t,
+            }),
     };
 
     print_tables(&measured);
@@ -129,7 +160,18 @@ pub fn main(args: &BenchArgs) -> i32 {
         Err(e) => eprintln!("cannot write ipc.json: {e}"),
     }
     let svg = report::result_path("ipc.svg");
-    let panels = panels(&results, measured.memcpy.as_ref());
+    let baselines: Vec<(&str, &HistogramSnapshot)> = measured
+        .memcpy
+        .iter()
+        .map(|h| (MEMCPY_CAMERA, h))
+        .chain(
+            measured
+                .threads
+                .iter()
+                .map(|f| (THREADS_CAMERA, &f.one_way)),
+        )
+        .collect();
+    let panels = panels(&results, &baselines);
     match plot::latency_svg(&svg, &panels) {
         Ok(()) => println!("SVG:  {}", svg.display()),
         Err(e) => eprintln!("cannot draw {}: {e}", svg.display()),
@@ -137,10 +179,56 @@ pub fn main(args: &BenchArgs) -> i32 {
     i32::from(!failed.is_empty())
 }
 
-/// Everything measured: the cases and the memcpy baseline.
+/// Everything measured: the cases, the memcpy baseline and the two-thread floor.
 struct Measured<'a> {
     cases: &'a [CaseResult],
     memcpy: Option<HistogramSnapshot>,
+    threads: Option<Floor>,
+}
+
+/// What the two-thread floor measured.
+struct Floor {
+    one_way: HistogramSnapshot,
+    pixel: HistogramSnapshot,
+    totals: PingStats,
+}
+
+/// The pixel work of a camera run: per one-way trip at the median (pixel p50 / one-way p50:
+/// what a typical trip spent on pixels, robust to preemption) and over all the time
+/// measured (sums: what the figures as a whole contain). `None` without pixel work.
+struct PixelShare {
+    pixel_p50_ns: u64,
+    one_way_p50_ns: u64,
+    share_p50: f64,
+    pixel_mean_ns: f64,
+    one_way_mean_ns: f64,
+    share_all: f64,
+}
+
+impl PixelShare {
+    fn of(one_way: &HistogramSnapshot, pixel: &HistogramSnapshot, t: &PingStats) -> Option<Self> {
+        let (share_all, pixel_mean_ns) = (t.pixel_share()?, t.pixel_ns_per_one_way()?);
+        let (pixel_p50_ns, one_way_p50_ns) = (pixel.percentiles().p50, one_way.percentiles().p50);
+        Some(Self {
+            pixel_p50_ns,
+            one_way_p50_ns,
+            share_p50: ratio_value(pixel_p50_ns, one_way_p50_ns)?,
+            pixel_mean_ns,
+            one_way_mean_ns: one_way.mean(),
+            share_all,
+        })
+    }
+
+    fn json(&self) -> Value {
+        json!({
+            "share": self.share_all,
+            "ns_per_one_way": self.pixel_mean_ns,
+            "mean_one_way_ns": self.one_way_mean_ns,
+            "p50_ns_per_one_way": self.pixel_p50_ns,
+            "p50_one_way_ns": self.one_way_p50_ns,
+            "share_p50": self.share_p50,
+        })
+    }
 }
 
 impl Measured<'_> {
@@ -148,6 +236,9 @@ impl Measured<'_> {
     fn find(&self, name: &str) -> Option<&HistogramSnapshot> {
         if name == MEMCPY_CAMERA {
             return self.memcpy.as_ref();
+        }
+        if name == THREADS_CAMERA {
+            return self.threads.as_ref().map(|f| &f.one_way);
         }
         self.cases
             .iter()
@@ -184,32 +275,59 @@ fn print_tables(m: &Measured<'_>) {
             h.len().to_string(),
         ]);
     }
+    if let Some(Floor { one_way: h, .. }) = &m.threads {
+        let p = h.percentiles();
+        t.row(&[
+            THREADS_CAMERA.to_owned(),
+            "same pixel work, two threads, no transport".to_owned(),
+            super::frames::CAMERA_PIXELS.to_string(),
+            Us(p.p50).to_string(),
+            Us(p.p99).to_string(),
+            Us(p.p999).to_string(),
+            Us(p.max).to_string(),
+            h.len().to_string(),
+        ]);
+    }
     println!("\nOne-way latency (half round trip)\n{t}");
 
     let mut t = Table::new(&[
         "case",
-        "pixel work µs / one-way",
-        "mean one-way µs",
-        "share pixel work",
+        "pixel p50 µs",
+        "one-way p50 µs",
+        "share (p50)",
+        "pixel mean µs",
+        "one-way mean µs",
+        "share (all time)",
     ]);
     let mut shares = 0;
-    for r in results {
-        let (Some(share), Some(px)) = (r.totals.pixel_share(), r.totals.pixel_ns_per_one_way())
-        else {
+    let rows = results
+        .iter()
+        .map(|r| (r.case.name(), &r.one_way, &r.pixel, &r.totals))
+        .chain(
+            m.threads
+                .iter()
+                .map(|f| (THREADS_CAMERA.to_owned(), &f.one_way, &f.pixel, &f.totals)),
+        );
+    for (name, one_way, pixel, totals) in rows {
+        let Some(p) = PixelShare::of(one_way, pixel, totals) else {
             continue;
         };
         t.row(&[
-            r.case.name(),
-            format!("{:.1}", px / 1000.0),
-            format!("{:.1}", r.one_way.mean() / 1000.0),
-            format!("{:.0} %", share * 100.0),
+            name,
+            Us(p.pixel_p50_ns).to_string(),
+            Us(p.one_way_p50_ns).to_string(),
+            format!("{:.0} %", p.share_p50 * 100.0),
+            format!("{:.1}", p.pixel_mean_ns / 1000.0),
+            format!("{:.1}", p.one_way_mean_ns / 1000.0),
+            format!("{:.0} %", p.share_all * 100.0),
         ]);
         shares += 1;
     }
     if shares > 0 {
         println!(
-            "Camera frames: pixel work (sender paints every pixel, receiver reads and checks \
-             every pixel; both sides' timers) as a share of the measured round trips\n{t}"
+            "Camera frames: pixel work per one-way trip (the sender paints every pixel, the \
+             receiver reads and checks every pixel; both sides' timers) and its share of the \
+             one-way time\n{t}"
         );
     }
 
@@ -251,12 +369,8 @@ fn to_json(m: &Measured<'_>, failed: &[(String, String)], budget: &Budget) -> Va
             "samples": r.one_way.len(),
             "one_way_ns": percentiles_json(&r.one_way.percentiles()),
         });
-        if let (Some(share), Some(px)) = (r.totals.pixel_share(), r.totals.pixel_ns_per_one_way()) {
-            v["pixel_work"] = json!({
-                "share": share,
-                "ns_per_one_way": px,
-                "mean_one_way_ns": r.one_way.mean(),
-            });
+        if let Some(p) = PixelShare::of(&r.one_way, &r.pixel, &r.totals) {
+            v["pixel_work"] = p.json();
         }
         cases.insert(r.case.name(), v);
     }
@@ -269,6 +383,18 @@ fn to_json(m: &Measured<'_>, failed: &[(String, String)], budget: &Budget) -> Va
                 "bytes": super::frames::CAMERA_PIXELS,
                 "samples": h.len(),
                 "copy_ns": percentiles_json(&h.percentiles()),
+            }),
+        );
+    }
+    if let Some(f) = &m.threads {
+        baselines.insert(
+            THREADS_CAMERA.to_owned(),
+            json!({
+                "what": "the camera ping-pong with the same pixel work between two threads on the ping and pong CPUs, plain buffers and an atomic hand-over: no transport",
+                "bytes": super::frames::CAMERA_PIXELS,
+                "samples": f.one_way.len(),
+                "one_way_ns": percentiles_json(&f.one_way.percentiles()),
+                "pixel_work": PixelShare::of(&f.one_way, &f.pixel, &f.totals).map(|p| p.json()),
             }),
         );
     }
@@ -298,13 +424,16 @@ fn to_json(m: &Measured<'_>, failed: &[(String, String)], budget: &Budget) -> Va
         "max_seconds_per_round": budget.max_ns as f64 / 1e9,
         "cases": cases,
         "baselines": baselines,
-        "camera_pixels": "sender writes pixel (x, y) = (x + y + seq) mod 256 in place; the receiver sums every pixel (u64 words) and checks the sum before answering",
+        "camera_pixels": "the sender writes every pixel in place (group w of 8 pixels = the LE word seq*K + w); the receiver sums every pixel (u64 words) and checks the sum against seq before answering",
         "ratios": ratios,
         "failed": failed.iter().map(|(n, e)| json!({ "case": n, "error": e })).collect::<Vec<_>>(),
     })
 }
 
-fn panels<'a>(results: &'a [CaseResult], memcpy: Option<&'a HistogramSnapshot>) -> Vec<Panel<'a>> {
+fn panels<'a>(
+    results: &'a [CaseResult],
+    baselines: &[(&str, &'a HistogramSnapshot)],
+) -> Vec<Panel<'a>> {
     [
         (Payload::State, "base state frame"),
         (Payload::Camera, "640×480 camera frame"),
@@ -320,10 +449,11 @@ fn panels<'a>(results: &'a [CaseResult], memcpy: Option<&'a HistogramSnapshot>) 
                 hist: &r.one_way,
             })
             .chain(
-                memcpy
+                baselines
+                    .iter()
                     .filter(|_| payload == Payload::Camera)
-                    .map(|h| Series {
-                        name: MEMCPY_CAMERA.to_owned(),
+                    .map(|(name, h)| Series {
+                        name: (*name).to_owned(),
                         hist: h,
                     }),
             )

@@ -5,7 +5,7 @@
 //! offset they have in the frame, the reported pixel time in bytes 8..16), every pixel of
 //! a received message read and checked.
 
-use super::frames::{CAMERA_PIXELS, CAMERA_PIXELS_OFFSET, PixelCheck, WorkMeter, paint};
+use super::frames::{CAMERA_PIXELS, CAMERA_PIXELS_OFFSET, WorkMeter, paint, verify};
 use super::{Case, Link, LinkError, Payload, Wait};
 use rt_core::cycle::now_ns;
 use std::io::{self, ErrorKind, Read, Write};
@@ -17,8 +17,8 @@ pub struct TcpLink {
     stream: TcpStream,
     buf: Vec<u8>,
     busy: bool,
-    /// Camera messages: the pixel check and the meter.
-    pixels: Option<(PixelCheck, WorkMeter)>,
+    /// Camera messages: the meter of the pixel work.
+    pixels: Option<WorkMeter>,
 }
 
 fn io_err(e: &io::Error) -> LinkError {
@@ -42,7 +42,7 @@ impl TcpLink {
         }
         let pixels = (case.payload == Payload::Camera).then(|| {
             assert_eq!(case.payload_bytes(), CAMERA_PIXELS_OFFSET + CAMERA_PIXELS);
-            (PixelCheck::new(), WorkMeter::default())
+            WorkMeter::default()
         });
         Ok(Self {
             stream,
@@ -82,12 +82,12 @@ impl Link for TcpLink {
     }
 
     fn take_work_ns(&mut self) -> u64 {
-        self.pixels.as_mut().map_or(0, |(_, m)| m.take())
+        self.pixels.as_mut().map_or(0, WorkMeter::take)
     }
 
     fn send(&mut self, seq: u64) -> Result<(), LinkError> {
         self.buf[..8].copy_from_slice(&seq.to_le_bytes());
-        if let Some((_, meter)) = &mut self.pixels {
+        if let Some(meter) = &mut self.pixels {
             let t0 = now_ns();
             paint(&mut self.buf[CAMERA_PIXELS_OFFSET..], seq);
             let ns = now_ns() - t0;
@@ -140,8 +140,8 @@ impl Link for TcpLink {
             seq.copy_from_slice(&self.buf[..8]);
             let seq = u64::from_le_bytes(seq);
             if seq >= min {
-                if let Some((check, meter)) = &mut self.pixels {
-                    let own = check.verify(&self.buf[CAMERA_PIXELS_OFFSET..], seq)?;
+                if let Some(meter) = &mut self.pixels {
+                    let own = verify(&self.buf[CAMERA_PIXELS_OFFSET..], seq)?;
                     let mut peer = [0u8; 8];
                     peer.copy_from_slice(&self.buf[8..16]);
                     meter.checked(own, u64::from_le_bytes(peer));

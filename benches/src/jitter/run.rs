@@ -1,39 +1,52 @@
-//! The `jitter` bench from end to end: options, the optional load, our loops, cyclictest
-//! with the same settings, the side-by-side table, `jitter.json` and `jitter.svg`
-//! (`jitter-load.*` under `--load`).
+//! The `jitter` bench from end to end: options, the optional load, the turns (the
+//! deployed processes at work, then cyclictest with the same period, priority and CPU),
+//! the tables, the issue's targets and `jitter.json` (`jitter-load.json` under `--load`).
+//!
+//! A loop whose states did the work in less than [`MIN_WORKING_SHARE`] of its measured
+//! cycles is not reported: its row says REFUSED, its JSON figures are null, and the bench
+//! exits with [`EXIT_REFUSED`].
 
-use super::{Commander, LoopParams, LoopResult, Work, start};
+use super::work::{Share, Work};
+use super::{Layer, LoopParams, LoopResult, Placement, placements, proc, run_turn};
 use crate::args::BenchArgs;
 use crate::cyclictest::{self, Cyclictest, CyclictestError, Params};
 use crate::load::Load;
 use crate::plot::{self, Panel, Series};
 use crate::report::{self, Table, Us, percentiles_json, ratio, ratio_value};
-use rt_core::cycle::GrantSummary;
-use rt_core::stats::{AtomicHistogram, HistogramSnapshot, LoopStatsSnapshot, Percentiles};
+use rt_core::config::KnowledgeBase;
+use rt_core::stats::{AtomicHistogram, HistogramSnapshot, Percentiles};
 use serde_json::{Map, Value, json};
-use std::time::{Duration, Instant};
 
 const USAGE: &str = "\
-jitter: wake-up latency of the real OLMRA and OLARA loops beside cyclictest
+jitter: wake-up latency and compute time of OLMRA and OLARA as deployed, at work, beside cyclictest
+  cargo build --release -p robot   # the launcher the bench starts (once, and after changes)
   cargo bench -p benches --bench jitter -- [--quick] [--period-us 1000] [--duration 60]
-      [--priority 80] [--cpu 1] [--load] [--warmup 2] [--no-cyclictest] [--idle]
-      [--arm-priority P] [--slices 6]
-  ours and cyclictest take turns (--slices turns, 6 by default, 2 with --quick), so that
-  what else the machine does (the host's throttling, a build) falls on both alike
-  --idle: send the loops no targets (no navigation, no joint profile): OS latency only
-  --arm-priority: OLARA's SCHED_FIFO priority when it should differ from OLMRA's
+      [--slices 6] [--priority P] [--base-priority P] [--arm-priority P] [--cpu N]
+      [--load] [--no-cyclictest] [--idle] [--robot-bin PATH] [--ablation]
+  each turn starts `robot sim-plant run --world corridor_box`, `robot operative base` and
+  `robot operative arm` (own processes, a robot id of their own, --rate from --period-us),
+  keeps the base navigating and the arm on profiles (targets renewed every 50 ms, the next
+  given when one is reached), stops the loops and reads their AgentStatus; then cyclictest
+  runs as long at the same period, priority (the higher loop's) and CPU
+  priorities and CPUs: the knowledge base's (rate-monotonic) unless --priority (both),
+  --base-priority, --arm-priority or --cpu (both) are given
+  --idle: give the loops no targets (OS latency only; the work share is not checked)
   --ablation: instead of the loops, an empty loop with one realtime setting added at a time
       (plain, timer slack, FIFO, pinning, mlockall, DMA latency), each for --duration s,
       then cyclictest: what cyclictest does that a plain clock_nanosleep loop does not";
 
-/// Interval between two arm targets (the base drives to its target meanwhile).
-const ARM_TARGET_EVERY: Duration = Duration::from_secs(2);
-/// Interval between two base targets (there and back through the corridor).
-const BASE_TARGET_EVERY: Duration = Duration::from_secs(30);
+/// A loop is reported only if at least this share of its measured cycles did the work.
+pub const MIN_WORKING_SHARE: f64 = 0.9;
+
+/// Exit code when a loop was not reported (its work share too low).
+pub const EXIT_REFUSED: i32 = 3;
 
 /// Targets of the issue, on the ratio ours / cyclictest.
 const TARGET_P99: f64 = 1.1;
 const TARGET_MAX: f64 = 1.5;
+/// Targets of the issue on OLMRA's compute time (ns).
+const TARGET_BASE_COMPUTE_P99_NS: u64 = 100_000;
+const TARGET_BASE_COMPUTE_MAX_NS: u64 = 250_000;
 
 /// Runs the bench; returns the exit code.
 pub fn main(args: &BenchArgs) -> i32 {
@@ -42,25 +55,38 @@ pub fn main(args: &BenchArgs) -> i32 {
         return 0;
     }
     let quick = args.quick();
-    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
     let period_us: u64 = args.value_or("--period-us", 1000);
     let duration_s: u64 = args.value_or("--duration", if quick { 10 } else { 60 });
+    let both: Option<u8> = args.value("--priority");
     let p = LoopParams {
         period_ns: period_us.max(1) * 1000,
-        priority: args.value_or("--priority", 80),
-        arm_priority: args.value("--arm-priority"),
+        priority: [
+            args.value("--base-priority").or(both),
+            args.value("--arm-priority").or(both),
+        ],
+        cpu: args.value("--cpu"),
         idle: args.flag("--idle"),
-        cpu: Some(args.value_or("--cpu", if cpus > 1 { 1 } else { 0 })),
         duration_s: duration_s as f64,
-        warmup_s: args.value_or("--warmup", if quick { 1.0 } else { 2.0 }),
     };
+    let kb = KnowledgeBase::embedded();
+    let placed = placements(&kb, &p);
+    // cyclictest runs as the higher of the two loops, on OLARA's CPU.
+    let ct_priority = placed.iter().filter_map(|x| x.priority).max().unwrap_or(80);
+    let ct_cpu = placed[Layer::Arm.index()].cpu;
     let under_load = args.flag("--load");
     let bench = if under_load { "jitter-load" } else { "jitter" };
     let before = report::warn_disturbances();
     if args.flag("--ablation") {
         let duration_s: u64 = args.value_or("--duration", if quick { 5 } else { 20 });
-        return ablation_main(&p, period_us, duration_s, under_load);
+        return ablation_main(period_us, ct_priority, ct_cpu, duration_s, under_load);
     }
+    let exe = match proc::robot_binary(args.text("--robot-bin")) {
+        Ok(e) => e,
+        Err(e) => {
+            eprintln!("jitter: {e}");
+            return 1;
+        }
+    };
 
     let load = if under_load {
         match Load::start() {
@@ -81,195 +107,363 @@ pub fn main(args: &BenchArgs) -> i32 {
         .value_or("--slices", if quick { 2 } else { 6 })
         .clamp(1, duration_s.max(1));
     let slice_s = duration_s.div_ceil(slices);
+    let cpus = proc::online_cpus();
+    let loop_cpus: Vec<usize> = placed.iter().filter_map(|x| x.cpu).collect();
+    let plant_cpu = kb.agents.sim_plant.cpu;
+    let bench_cpu = plant_cpu
+        .filter(|c| !loop_cpus.contains(c) && *c < cpus)
+        .or_else(|| (0..cpus).find(|c| !loop_cpus.contains(c)));
     println!(
-        "{bench}: OLMRA + OLARA at {} µs, SCHED_FIFO {}{} on CPU {}, sim plant on CPU {}, \
-         {} s in {slices} turn(s) of {slice_s} s with cyclictest, each after {} s of warm-up{}",
-        period_us,
-        p.priority,
-        p.arm_priority
-            .map(|a| format!(" (OLARA {a})"))
+        "{bench}: OLMRA {} and OLARA {} at {period_us} µs, each in its own process ({}{}), \
+         sim plant FIFO {} on CPU {}, the bench on CPU {}; {} s in {slices} turn(s) of \
+         {slice_s} s, each followed by cyclictest{}",
+        placement_text(&placed[0]),
+        placement_text(&placed[1]),
+        exe.display(),
+        proc::age(&exe)
+            .map(|a| format!(", built {} min ago", a.as_secs() / 60))
             .unwrap_or_default(),
-        cpu_text(p.cpu),
-        cpu_text(super::bench_kb(&p).agents.sim_plant.cpu),
+        kb.agents.sim_plant.priority.unwrap_or(0),
+        cpu_text(plant_cpu),
+        cpu_text(bench_cpu),
         slices * slice_s,
-        p.warmup_s,
-        if p.idle { ", loops idle (--idle)" } else { "" }
+        if p.idle { "; loops idle (--idle)" } else { "" }
     );
     let slice = LoopParams {
         duration_s: slice_s as f64,
         ..p.clone()
     };
     let params = Params {
-        priority: p.priority,
+        priority: ct_priority,
         period_us,
         duration_s: slice_s,
-        cpu: p.cpu,
+        cpu: ct_cpu,
         histogram_us: (20 * period_us).max(20_000),
     };
-    let mut ct: Result<Option<Cyclictest>, CyclictestError> = if args.flag("--no-cyclictest") {
+    let mut ct: Result<CtAcc, CyclictestError> = if args.flag("--no-cyclictest") {
         Err(CyclictestError::Failed("skipped (--no-cyclictest)".into()))
     } else if !cyclictest::available() {
         Err(CyclictestError::Missing)
     } else {
         println!(
-            "cyclictest {} in each turn (the sim plant still running beside it)",
+            "cyclictest {} after each turn (the sim plant still running beside it)",
             cyclictest::args(&params).join(" ")
         );
-        Ok(None)
+        Ok(CtAcc::default())
     };
-    let ct_hist = AtomicHistogram::new();
-    let mut acc: Vec<Acc> = Vec::new();
+    let mut acc: Vec<Acc> = Layer::ALL.iter().map(|&l| Acc::new(l)).collect();
     let mut work = Work::default();
     for turn in 1..=slices {
-        let (results, mut running, w) = match run_loops(&slice) {
-            Ok(l) => l,
+        let robot = format!("bj{}t{turn}", std::process::id());
+        let t = match run_turn(&exe, &kb, &slice, &robot, bench_cpu) {
+            Ok(t) => t,
             Err(e) => {
-                eprintln!("the loops failed: {e}");
+                eprintln!("turn {turn}: the loops failed: {e}");
                 return 1;
             }
         };
-        work.add(&w);
-        if acc.is_empty() {
-            acc = results.iter().map(|r| Acc::new(r.name)).collect();
+        if turn == 1 {
+            for l in &t.start_lines {
+                println!("  {l}");
+            }
         }
-        for (a, r) in acc.iter_mut().zip(&results) {
+        work.add(&t.work);
+        for (a, r) in acc.iter_mut().zip(&t.loops) {
             a.add(r);
         }
+        let mut line = format!("  turn {turn}/{slices}:");
+        for r in &t.loops {
+            let s = &r.status;
+            line.push_str(&format!(
+                " {} {} cycles, {} overruns, wake-up p99/max {}/{} µs, compute p99/max {}/{} µs, \
+                 working {:.1} %{};",
+                r.layer.name().to_uppercase(),
+                s.cycles,
+                s.overruns,
+                Us(s.wakeup_ns[2]),
+                Us(s.wakeup_ns[4]),
+                Us(s.compute_ns[1]),
+                Us(s.compute_ns[2]),
+                100.0 * r.share.ratio(),
+                if r.final_status {
+                    ""
+                } else {
+                    " (no final status)"
+                }
+            ));
+        }
         if let Ok(sum) = &mut ct {
-            match cyclictest::run_into(&params, &ct_hist) {
+            match sum.run(&params) {
                 Ok(c) => {
-                    *sum = Some(match sum.take() {
-                        None => c,
-                        Some(prev) => Cyclictest {
-                            min_ns: prev.min_ns.min(c.min_ns),
-                            max_ns: prev.max_ns.max(c.max_ns),
-                            avg_ns: (prev.avg_ns * (turn - 1) + c.avg_ns) / turn,
-                            overflows: prev.overflows + c.overflows,
-                            ..c
-                        },
-                    })
+                    let w = c.hist.percentiles();
+                    line.push_str(&format!(
+                        " cyclictest wake-up p99/max {}/{} µs",
+                        Us(w.p99),
+                        Us(w.max)
+                    ));
                 }
                 Err(e) => ct = Err(e),
             }
         }
-        running.stop_plant();
-        println!("  turn {turn}/{slices} done");
+        println!("{line}");
+        let plant = t.plant;
+        plant.terminate();
+        let _ = plant.finish(std::time::Duration::from_secs(3));
     }
     drop(load);
-    let results: Vec<LoopResult> = acc.iter().map(Acc::result).collect();
     println!(
-        "work done while measured: OLMRA navigating in {} of {} published states, drove {:.2} m; \
-         OLARA on a profile in {} of {} states, {} targets reached; {} commands rejected",
+        "work done while measured: OLMRA navigating in {} of {} states read, drove {:.2} m, \
+         {} targets given, {} reached, {} failed; OLARA on a profile in {} of {} states, {} \
+         targets given, {} reached, {} failed; {} commands rejected",
         work.base_navigating,
         work.base_states,
         work.base_distance_m,
+        work.base_targets,
+        work.base_reached,
+        work.base_failed,
         work.arm_profiling,
         work.arm_states,
+        work.arm_targets,
         work.arm_reached,
+        work.arm_failed,
         work.rejected
     );
-    let ct = ct.and_then(|c| c.ok_or(CyclictestError::Failed("no turn ran".into())));
-
+    let ct = ct.and_then(|c| {
+        if c.turns == 0 {
+            Err(CyclictestError::Failed("no turn ran".into()))
+        } else {
+            Ok(c)
+        }
+    });
     if let Err(e) = &ct {
         eprintln!("no cyclictest figures: {e}");
     }
     let ct = ct.ok();
-    print_tables(&results, ct.as_ref(), &p);
+    let reports: Vec<Reported<'_>> = acc
+        .iter()
+        .map(|a| Reported {
+            acc: a,
+            refusal: a.refusal(p.idle),
+        })
+        .collect();
+    print_tables(&reports, ct.as_ref(), p.period_ns);
+    for r in &reports {
+        if let Some(why) = &r.refusal {
+            println!("{}: REFUSED: {why}", r.acc.layer.name().to_uppercase());
+        }
+    }
     // Under --load the load average is ours: only what was there before counts.
     let disturbed = if under_load {
         before
     } else {
         report::disturbances_since(before)
     };
-    let mut json = to_json(bench, &results, ct.as_ref(), &p, under_load, period_us);
+    let mut json = to_json(
+        bench,
+        &reports,
+        ct.as_ref(),
+        &p,
+        &placed,
+        under_load,
+        period_us,
+    );
     json["disturbances"] = json!(disturbed);
     json["turns"] = json!(slices);
     json["duration_s"] = json!(slices * slice_s);
+    json["robot_binary"] = json!(exe.display().to_string());
     json["work"] = json!({
         "base_states": work.base_states,
         "base_navigating_states": work.base_navigating,
         "base_distance_m": work.base_distance_m,
+        "base_targets_given": work.base_targets,
+        "base_targets_reached": work.base_reached,
+        "base_targets_failed": work.base_failed,
         "arm_states": work.arm_states,
         "arm_profiling_states": work.arm_profiling,
+        "arm_targets_given": work.arm_targets,
         "arm_targets_reached": work.arm_reached,
+        "arm_targets_failed": work.arm_failed,
         "commands_rejected": work.rejected,
     });
     match report::write_json(bench, &json) {
         Ok(path) => println!("\nJSON: {}", path.display()),
         Err(e) => eprintln!("cannot write {bench}.json: {e}"),
     }
-    let svg = report::result_path(&format!("{bench}.svg"));
-    let mut series: Vec<Series<'_>> = results
-        .iter()
-        .map(|r| Series {
-            name: format!("{} wake-up", r.name.to_uppercase()),
-            hist: &r.wakeup,
-        })
-        .collect();
-    if let Some(c) = &ct {
-        series.push(Series {
-            name: "cyclictest".into(),
-            hist: &c.hist,
-        });
+    if reports.iter().any(|r| r.refusal.is_some()) {
+        EXIT_REFUSED
+    } else {
+        0
     }
-    let title = format!(
-        "Wake-up latency at {period_us} µs, SCHED_FIFO {}, CPU {}{}: ours vs cyclictest",
-        p.priority,
-        cpu_text(p.cpu),
-        if under_load { ", under load" } else { "" }
-    );
-    match plot::latency_svg(&svg, &[Panel { title, series }]) {
-        Ok(()) => println!("SVG:  {}", svg.display()),
-        Err(e) => eprintln!("cannot draw {}: {e}", svg.display()),
-    }
-    0
 }
 
-/// The figures of one loop over all turns.
+fn placement_text(p: &Placement) -> String {
+    match p.priority {
+        Some(pr) => format!("FIFO {pr} on CPU {}", cpu_text(p.cpu)),
+        None => format!("(no FIFO) on CPU {}", cpu_text(p.cpu)),
+    }
+}
+
+/// cyclictest over the turns: each turn's percentiles (combined as ours are, see [`Acc`]),
+/// and all its samples merged.
+#[derive(Default)]
+struct CtAcc {
+    turns: u64,
+    worst: Percentiles,
+    merged: AtomicHistogram,
+    late: u64,
+    min_ns: u64,
+    max_ns: u64,
+    avg_sum_ns: u64,
+    overflows: u64,
+    command: String,
+}
+
+impl CtAcc {
+    /// Runs one turn of cyclictest; returns what it measured.
+    fn run(&mut self, params: &Params) -> Result<Cyclictest, CyclictestError> {
+        let hist = AtomicHistogram::new();
+        let c = cyclictest::run_into(params, &hist)?;
+        let w = c.hist.percentiles();
+        self.worst = if self.turns == 0 {
+            w
+        } else {
+            combine(&self.worst, &w)
+        };
+        merge_into(&self.merged, &c.hist);
+        let period_ns = params.period_us * 1000;
+        self.late += c
+            .hist
+            .buckets()
+            .filter(|b| b.low_ns >= period_ns)
+            .map(|b| b.count)
+            .sum::<u64>();
+        self.min_ns = if self.turns == 0 {
+            c.min_ns
+        } else {
+            self.min_ns.min(c.min_ns)
+        };
+        self.max_ns = self.max_ns.max(c.max_ns);
+        self.avg_sum_ns += c.avg_ns;
+        self.overflows += c.overflows;
+        self.command.clone_from(&c.command);
+        self.turns += 1;
+        Ok(c)
+    }
+
+    fn samples(&self) -> u64 {
+        self.merged.len()
+    }
+}
+
+/// Several turns' percentiles as one: the lowest minimum, the highest of every other
+/// percentile (the worst turn's; exact for the maximum, an upper bound for the rest).
+fn combine(a: &Percentiles, b: &Percentiles) -> Percentiles {
+    Percentiles {
+        min: a.min.min(b.min),
+        p50: a.p50.max(b.p50),
+        p99: a.p99.max(b.p99),
+        p999: a.p999.max(b.p999),
+        max: a.max.max(b.max),
+    }
+}
+
+/// The figures of one loop over all turns, from the status each turn ended with.
 struct Acc {
-    name: &'static str,
-    wakeup: AtomicHistogram,
-    compute: AtomicHistogram,
+    layer: Layer,
+    turns: u64,
+    final_statuses: u64,
     cycles: u64,
     overruns: u64,
-    grant: Option<GrantSummary>,
+    over_budget: u64,
+    budget_ns: u64,
+    priority: u32,
+    realtime: bool,
+    wakeup: Percentiles,
+    compute: Percentiles,
+    share: Share,
 }
 
 impl Acc {
-    fn new(name: &'static str) -> Self {
+    fn new(layer: Layer) -> Self {
         Self {
-            name,
-            wakeup: AtomicHistogram::new(),
-            compute: AtomicHistogram::new(),
+            layer,
+            turns: 0,
+            final_statuses: 0,
             cycles: 0,
             overruns: 0,
-            grant: None,
+            over_budget: 0,
+            budget_ns: 0,
+            priority: 0,
+            realtime: true,
+            wakeup: Percentiles::default(),
+            compute: Percentiles::default(),
+            share: Share::default(),
         }
     }
 
     fn add(&mut self, r: &LoopResult) {
-        merge_into(&self.wakeup, &r.wakeup);
-        merge_into(&self.compute, &r.compute);
-        self.cycles += r.stats.cycles;
-        self.overruns += r.stats.overruns;
-        if self.grant.is_none() {
-            self.grant = r.grant.clone();
+        let s = &r.status;
+        let w = Percentiles {
+            min: s.wakeup_ns[0],
+            p50: s.wakeup_ns[1],
+            p99: s.wakeup_ns[2],
+            p999: s.wakeup_ns[3],
+            max: s.wakeup_ns[4],
+        };
+        // The status gives compute p50, p99 and max only.
+        let c = Percentiles {
+            min: 0,
+            p50: s.compute_ns[0],
+            p99: s.compute_ns[1],
+            p999: s.compute_ns[1],
+            max: s.compute_ns[2],
+        };
+        if self.turns == 0 {
+            (self.wakeup, self.compute) = (w, c);
+        } else {
+            self.wakeup = combine(&self.wakeup, &w);
+            self.compute = combine(&self.compute, &c);
         }
+        self.turns += 1;
+        self.final_statuses += u64::from(r.final_status);
+        self.cycles += s.cycles;
+        self.overruns += s.overruns;
+        self.over_budget += s.over_budget;
+        self.budget_ns = s.budget_ns;
+        self.priority = s.priority;
+        self.realtime &= s.realtime != 0;
+        self.share.add(&r.share);
     }
 
-    fn result(&self) -> LoopResult {
-        LoopResult {
-            name: self.name,
-            stats: LoopStatsSnapshot {
-                cycles: self.cycles,
-                overruns: self.overruns,
-                ..LoopStatsSnapshot::default()
-            },
-            wakeup: self.wakeup.snapshot(),
-            compute: self.compute.snapshot(),
-            grant: self.grant.clone(),
+    /// Why the loop's figures are not reported, if they are not.
+    fn refusal(&self, idle: bool) -> Option<String> {
+        let what = match self.layer {
+            Layer::Base => "navigating (mode TARGET, target not reached)",
+            Layer::Arm => "on a profile (mode TARGET, target not reached, q_cmd moving)",
+        };
+        if idle {
+            return None;
         }
+        if self.share.sampled == 0 {
+            return Some("no state read: the work it did is unknown".into());
+        }
+        let share = self.share.ratio();
+        (share < MIN_WORKING_SHARE).then(|| {
+            format!(
+                "{what} in {:.1} % of its states read ({} of {}), below {:.0} %",
+                100.0 * share,
+                self.share.working,
+                self.share.sampled,
+                100.0 * MIN_WORKING_SHARE
+            )
+        })
     }
+}
+
+/// A loop's figures and, when they are not reported, why.
+struct Reported<'a> {
+    acc: &'a Acc,
+    refusal: Option<String>,
 }
 
 /// Adds a snapshot's values to `acc`: each bucket's count at the bucket's middle (the same
@@ -294,49 +488,6 @@ fn merge_into(acc: &AtomicHistogram, s: &HistogramSnapshot) {
     }
 }
 
-/// Starts everything, warms up, measures, stops the loops (the plant keeps running).
-fn run_loops(p: &LoopParams) -> Result<(Vec<LoopResult>, super::Running, Work), String> {
-    let mut running = start(p)?;
-    let mut cmd = Commander::open(&running)?;
-    if !p.idle {
-        cmd.send_next();
-    }
-    let warm_end = Instant::now() + Duration::from_secs_f64(p.warmup_s);
-    while Instant::now() < warm_end {
-        std::thread::sleep(Duration::from_millis(20));
-        cmd.observe();
-    }
-    running.reset_stats();
-    cmd.reset_work();
-    let t0 = Instant::now();
-    let (mut next_arm, mut next_base) = (t0 + ARM_TARGET_EVERY, t0 + BASE_TARGET_EVERY);
-    let end = t0 + Duration::from_secs_f64(p.duration_s);
-    while Instant::now() < end {
-        if running.loop_ended() {
-            return Err(running
-                .stop_loops()
-                .err()
-                .unwrap_or_else(|| "a loop ended early".into()));
-        }
-        std::thread::sleep(
-            Duration::from_millis(20).min(end.saturating_duration_since(Instant::now())),
-        );
-        cmd.observe();
-        let now = Instant::now();
-        if !p.idle && now >= next_base {
-            cmd.send_next();
-            next_base += BASE_TARGET_EVERY;
-            next_arm = now + ARM_TARGET_EVERY;
-        } else if !p.idle && now >= next_arm {
-            cmd.send_arm();
-            next_arm += ARM_TARGET_EVERY;
-        }
-    }
-    let results = running.stop_loops()?;
-    cmd.observe();
-    Ok((results, running, cmd.work()))
-}
-
 fn cpu_text(cpu: Option<usize>) -> String {
     cpu.map_or_else(|| "any".to_owned(), |c| c.to_string())
 }
@@ -345,70 +496,105 @@ fn verdict(ok: bool) -> &'static str {
     if ok { "met" } else { "MISSED" }
 }
 
-fn print_tables(results: &[LoopResult], ct: Option<&Cyclictest>, p: &LoopParams) {
+/// `met`, or `MISSED by …` when `value` is above `limit` (ns).
+fn verdict_at_most(value: u64, limit: u64) -> String {
+    if value <= limit {
+        "met".into()
+    } else {
+        format!(
+            "MISSED by {} µs ({:.2}× the target)",
+            Us(value - limit),
+            value as f64 / limit as f64
+        )
+    }
+}
+
+fn print_tables(reports: &[Reported<'_>], ct: Option<&CtAcc>, period_ns: u64) {
     let mut t = Table::new(&[
         "loop",
-        "samples",
+        "FIFO",
+        "cycles",
+        "working",
         "overruns",
-        "min µs",
-        "p50 µs",
-        "p99 µs",
-        "p99.9 µs",
-        "max µs",
-        "compute p50",
+        "over budget",
+        "wake-up min µs",
+        "p50",
+        "p99",
+        "p99.9",
+        "max",
+        "compute p50 µs",
         "p99",
         "max",
     ]);
-    for r in results {
-        let (w, c) = (r.wakeup.percentiles(), r.compute.percentiles());
-        t.row(&[
-            r.name.to_uppercase(),
-            r.wakeup.len().to_string(),
-            r.stats.overruns.to_string(),
-            Us(w.min).to_string(),
-            Us(w.p50).to_string(),
-            Us(w.p99).to_string(),
-            Us(w.p999).to_string(),
-            Us(w.max).to_string(),
-            Us(c.p50).to_string(),
-            Us(c.p99).to_string(),
-            Us(c.max).to_string(),
-        ]);
+    for r in reports {
+        let a = r.acc;
+        let mut row = vec![
+            a.layer.name().to_uppercase(),
+            a.priority.to_string(),
+            a.cycles.to_string(),
+            format!("{:.1} %", 100.0 * a.share.ratio()),
+        ];
+        if r.refusal.is_some() {
+            row.push("REFUSED".into());
+            row.extend(std::iter::repeat_n("-".to_owned(), 9));
+        } else {
+            let (w, c) = (&a.wakeup, &a.compute);
+            row.extend([
+                a.overruns.to_string(),
+                format!("{} (> {} µs)", a.over_budget, Us(a.budget_ns)),
+                Us(w.min).to_string(),
+                Us(w.p50).to_string(),
+                Us(w.p99).to_string(),
+                Us(w.p999).to_string(),
+                Us(w.max).to_string(),
+                Us(c.p50).to_string(),
+                Us(c.p99).to_string(),
+                Us(c.max).to_string(),
+            ]);
+        }
+        t.row(&row);
     }
     if let Some(c) = ct {
-        let w = c.hist.percentiles();
-        t.row(&[
+        let w = &c.worst;
+        let mut row = vec![
             "cyclictest".to_owned(),
-            c.hist.len().to_string(),
+            String::new(),
+            c.samples().to_string(),
             "-".into(),
-            Us(w.min).to_string(),
-            Us(w.p50).to_string(),
-            Us(w.p99).to_string(),
-            Us(w.p999).to_string(),
-            Us(w.max).to_string(),
+            format!("{} late", c.late),
             "-".into(),
-            "-".into(),
-            "-".into(),
-        ]);
+        ];
+        row.extend([w.min, w.p50, w.p99, w.p999, w.max].map(|v| Us(v).to_string()));
+        row.extend(["-", "-", "-"].map(str::to_owned));
+        t.row(&row);
     }
-    println!("\nWake-up latency (actual wake − deadline) and compute time per cycle\n{t}");
-    for r in results {
-        match &r.grant {
-            Some(g) if g.realtime && g.refused.is_empty() => {}
-            Some(g) => println!(
-                "{}: realtime {}, refused: {}",
-                r.name,
-                g.realtime,
-                g.refused.join("; ")
-            ),
-            None => {}
-        }
+    println!(
+        "\nPer loop, from its AgentStatus (every cycle of its process); percentiles of several \
+         turns: the worst turn's (cyclictest alike)\n{t}"
+    );
+    for r in reports {
+        let a = r.acc;
+        println!(
+            "{}: working share over {} states read of {} published ({:.0} % read); {} of {} \
+             turns ended with the status published at the stop{}",
+            a.layer.name().to_uppercase(),
+            a.share.sampled,
+            a.share.published,
+            100.0 * a.share.coverage(),
+            a.final_statuses,
+            a.turns,
+            if a.realtime {
+                ""
+            } else {
+                "; SCHED_FIFO or mlockall was REFUSED (status.realtime 0)"
+            }
+        );
     }
     let Some(c) = ct else {
         println!("(no cyclictest figures, see above)");
         return;
     };
-    let ref_p = c.hist.percentiles();
+    let ref_p = &c.worst;
     let mut t = Table::new(&[
         "ours / cyclictest",
         "min",
@@ -420,12 +606,12 @@ fn print_tables(results: &[LoopResult], ct: Option<&Cyclictest>, p: &LoopParams)
         "max ≤ 1.5×",
         "0 overruns",
     ]);
-    for r in results {
-        let w = r.wakeup.percentiles();
+    for r in reports.iter().filter(|r| r.refusal.is_none()) {
+        let w = &r.acc.wakeup;
         let p99 = ratio_value(w.p99, ref_p.p99).unwrap_or(f64::INFINITY);
         let max = ratio_value(w.max, ref_p.max).unwrap_or(f64::INFINITY);
         t.row(&[
-            r.name.to_uppercase(),
+            r.acc.layer.name().to_uppercase(),
             ratio(w.min, ref_p.min),
             ratio(w.p50, ref_p.p50),
             ratio(w.p99, ref_p.p99),
@@ -433,45 +619,135 @@ fn print_tables(results: &[LoopResult], ct: Option<&Cyclictest>, p: &LoopParams)
             ratio(w.max, ref_p.max),
             verdict(p99 <= TARGET_P99).to_owned(),
             verdict(max <= TARGET_MAX).to_owned(),
-            verdict(r.stats.overruns == 0).to_owned(),
+            verdict(r.acc.overruns == 0).to_owned(),
         ]);
     }
-    println!("Ratios at each percentile (same period, priority, CPU and duration)\n{t}");
+    println!("Wake-up ratios at each percentile (same period, priority, CPU and duration)\n{t}");
     println!(
-        "cyclictest's own summary (over the turns): min {} µs, avg {} µs, max {} µs, {} samples past its {} ms histogram",
+        "cyclictest's own summary (over the turns): min {} µs, avg {} µs, max {} µs, {} \
+         samples past its {} ms histogram, {} wake-ups later than one period ({} µs)",
         Us(c.min_ns),
-        Us(c.avg_ns),
+        Us(c.avg_sum_ns / c.turns.max(1)),
         Us(c.max_ns),
         c.overflows,
-        (20 * p.period_ns / 1000).max(20_000) / 1000
+        (20 * period_ns / 1000).max(20_000) / 1000,
+        c.late,
+        Us(period_ns)
     );
+    print_targets(reports, c);
 }
 
-fn compute_json(c: &Percentiles) -> Value {
-    json!({ "p50": c.p50, "p99": c.p99, "max": c.max })
+/// The issue's targets, each with its verdict and by how much it is missed.
+fn print_targets(reports: &[Reported<'_>], ct: &CtAcc) {
+    let find = |l: Layer| {
+        reports
+            .iter()
+            .find(|r| r.acc.layer == l && r.refusal.is_none())
+    };
+    let mut t = Table::new(&["target", "measured", ""]);
+    if let Some(b) = find(Layer::Base) {
+        let c = &b.acc.compute;
+        t.row(&[
+            "OLMRA compute p99 ≤ 100 µs".to_owned(),
+            format!("{} µs", Us(c.p99)),
+            verdict_at_most(c.p99, TARGET_BASE_COMPUTE_P99_NS),
+        ]);
+        t.row(&[
+            "OLMRA compute max ≤ 250 µs".to_owned(),
+            format!("{} µs", Us(c.max)),
+            verdict_at_most(c.max, TARGET_BASE_COMPUTE_MAX_NS),
+        ]);
+    }
+    if let (Some(a), Some(b)) = (find(Layer::Arm), find(Layer::Base)) {
+        let (n, late) = (a.acc.overruns, ct.late);
+        let above = a.acc.priority > b.acc.priority;
+        let v = if !above {
+            format!(
+                "NOT SHOWN: OLARA's FIFO {} does not preempt OLMRA's {}",
+                a.acc.priority, b.acc.priority
+            )
+        } else if n <= late {
+            "met (OLARA preempts OLMRA; no more overruns than cyclictest's late wake-ups)".into()
+        } else {
+            format!(
+                "MISSED?: {} overruns beyond cyclictest's late wake-ups",
+                n - late
+            )
+        };
+        t.row(&[
+            "OLARA: 0 overruns caused by OLMRA".to_owned(),
+            format!("{n} overruns; cyclictest {late} wake-ups > 1 period"),
+            v,
+        ]);
+    }
+    for r in reports.iter().filter(|r| r.refusal.is_none()) {
+        let (w, c) = (r.acc.wakeup.p99, ct.worst.p99);
+        let x = ratio_value(w, c).unwrap_or(f64::INFINITY);
+        let v = if x <= TARGET_P99 {
+            "met".to_owned()
+        } else {
+            format!(
+                "MISSED by {} µs ({:.2}× instead of ≤ 1.1×)",
+                Us(w.saturating_sub((c as f64 * TARGET_P99) as u64)),
+                x
+            )
+        };
+        t.row(&[
+            format!(
+                "{} wake-up p99 ≤ 1.1× cyclictest",
+                r.acc.layer.name().to_uppercase()
+            ),
+            format!("{} µs vs {} µs: {}", Us(w), Us(c), ratio(w, c)),
+            v,
+        ]);
+    }
+    println!("Targets of the issue\n{t}");
 }
 
 fn to_json(
     bench: &str,
-    results: &[LoopResult],
-    ct: Option<&Cyclictest>,
+    reports: &[Reported<'_>],
+    ct: Option<&CtAcc>,
     p: &LoopParams,
+    placed: &[Placement; 2],
     under_load: bool,
     period_us: u64,
 ) -> Value {
     let mut loops = Map::new();
-    for r in results {
+    for r in reports {
+        let a = r.acc;
+        let share = a.share.ratio();
         let mut v = json!({
-            "samples": r.wakeup.len(),
-            "cycles": r.stats.cycles,
-            "overruns": r.stats.overruns,
-            "realtime": r.grant.as_ref().is_some_and(|g| g.realtime),
-            "refused": r.grant.as_ref().map(|g| g.refused.clone()).unwrap_or_default(),
-            "wakeup_ns": percentiles_json(&r.wakeup.percentiles()),
-            "compute_ns": compute_json(&r.compute.percentiles()),
+            "report": if r.refusal.is_some() { "REFUSED" } else { "ok" },
+            "refusal": r.refusal,
+            "working_share": share,
+            "states_read": a.share.sampled,
+            "states_working": a.share.working,
+            "states_published": a.share.published,
+            "priority": a.priority,
+            "cpu": placed[a.layer.index()].cpu,
+            "cycles": a.cycles,
+            "realtime": a.realtime,
+            "refused": if a.realtime { Vec::<String>::new() } else { vec!["SCHED_FIFO or mlockall (status.realtime 0)".to_owned()] },
+            "turns_with_final_status": a.final_statuses,
+            "budget_ns": a.budget_ns,
         });
-        if let Some(c) = ct {
-            let (w, c) = (r.wakeup.percentiles(), c.hist.percentiles());
+        let figures = json!({
+            "samples": a.cycles,
+            "overruns": a.overruns,
+            "over_budget": a.over_budget,
+            "wakeup_ns": percentiles_json(&a.wakeup),
+            "compute_ns": { "p50": a.compute.p50, "p99": a.compute.p99, "max": a.compute.max },
+        });
+        for (k, x) in figures.as_object().into_iter().flatten() {
+            v[k] = if r.refusal.is_some() {
+                Value::Null
+            } else {
+                x.clone()
+            };
+        }
+        if let Some(c) = ct.filter(|_| r.refusal.is_none()) {
+            let (w, c) = (&a.wakeup, &c.worst);
             v["vs_cyclictest"] = json!({
                 "min": ratio_value(w.min, c.min),
                 "p50": ratio_value(w.p50, c.p50),
@@ -482,28 +758,36 @@ fn to_json(
                 "target_max_met": ratio_value(w.max, c.max).is_some_and(|x| x <= TARGET_MAX),
             });
         }
-        loops.insert(r.name.to_owned(), v);
+        loops.insert(a.layer.name().to_owned(), v);
     }
+    let prio = |l: Layer| placed[l.index()].priority;
     let mut out = json!({
         "bench": bench,
         "machine": report::machine(),
         "period_us": period_us,
-        "priority": p.priority,
-        "arm_priority": p.arm_priority.unwrap_or(p.priority),
+        "priority": prio(Layer::Base).max(prio(Layer::Arm)),
+        "base_priority": prio(Layer::Base),
+        "arm_priority": prio(Layer::Arm),
+        "priorities": { "olmra": prio(Layer::Base), "olara": prio(Layer::Arm), "source": if p.priority.iter().any(Option::is_some) { "given" } else { "knowledge base" } },
         "idle": p.idle,
-        "cpu": p.cpu,
+        "cpu": placed[Layer::Arm.index()].cpu,
         "duration_s": p.duration_s,
-        "warmup_s": p.warmup_s,
+        "warmup_s": 0.0,
+        "window": "every cycle of each loop process, from its start to its stop (the AgentStatus it publishes when it stops)",
+        "percentiles_over_turns": "worst turn (min: lowest)",
+        "min_working_share": MIN_WORKING_SHARE,
         "load": under_load,
         "loops": loops,
     });
     match ct {
         Some(c) => {
-            let mut v = percentiles_json(&c.hist.percentiles());
-            v["samples"] = json!(c.hist.len());
-            v["avg"] = json!(c.avg_ns);
+            let mut v = percentiles_json(&c.worst);
+            v["samples"] = json!(c.samples());
+            v["avg"] = json!(c.avg_sum_ns / c.turns.max(1));
             v["overflows"] = json!(c.overflows);
+            v["late_wakeups"] = json!(c.late);
             v["command"] = json!(c.command);
+            v["merged"] = percentiles_json(&c.merged.snapshot().percentiles());
             out["cyclictest"] = v;
         }
         None => out["cyclictest"] = Value::Null,
@@ -512,7 +796,13 @@ fn to_json(
 }
 
 /// `--ablation`: the settings one at a time, then cyclictest; `jitter-ablation.*`.
-fn ablation_main(p: &LoopParams, period_us: u64, duration_s: u64, under_load: bool) -> i32 {
+fn ablation_main(
+    period_us: u64,
+    priority: u8,
+    cpu: Option<usize>,
+    duration_s: u64,
+    under_load: bool,
+) -> i32 {
     let bench = if under_load {
         "jitter-ablation-load"
     } else {
@@ -522,10 +812,10 @@ fn ablation_main(p: &LoopParams, period_us: u64, duration_s: u64, under_load: bo
     println!(
         "{bench}: an empty loop at {period_us} µs, one realtime setting added per step, {duration_s} s \
          each in 1 s turns with cyclictest, FIFO {} on CPU {}",
-        p.priority,
-        cpu_text(p.cpu)
+        priority,
+        cpu_text(cpu)
     );
-    let (steps, ct) = super::ablation::run(p.period_ns, p.priority, p.cpu, duration_s);
+    let (steps, ct) = super::ablation::run(period_us * 1000, priority, cpu, duration_s);
     let reference = ct.as_ref().map(|c| c.percentiles());
     let mut t = Table::new(&[
         "loop",
@@ -582,8 +872,8 @@ fn ablation_main(p: &LoopParams, period_us: u64, duration_s: u64, under_load: bo
         "machine": report::machine(),
         "disturbances": report::disturbances(),
         "period_us": period_us,
-        "priority": p.priority,
-        "cpu": p.cpu,
+        "priority": priority,
+        "cpu": cpu,
         "duration_s_per_step": duration_s,
         "load": under_load,
         "steps": json_steps,
