@@ -132,6 +132,32 @@ pub trait FromKnowledgeBase: OperativeLayer {
     fn build(kb: &KnowledgeBase, initial: rt_core::odometry::Pose2) -> Self;
 }
 
+/// What an accepted command does to a layer's mode and request, the same in both layers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Transition {
+    /// A direct-mode command: a running request ends ABORTED (superseded), mode DIRECT with
+    /// the watchdog armed from the command's stamp.
+    Direct {
+        /// The command's stamp (ns).
+        stamp_ns: u64,
+    },
+    /// A new TARGET request: its lease and deadline start, mode TARGET.
+    Target {
+        /// The command's header (its sender is the requester).
+        header: Header,
+        /// Its request id.
+        request_id: u64,
+        /// Its command kind, echoed in the report.
+        kind: u32,
+        /// Its deadline (ns, 0: none).
+        deadline_ns: u64,
+    },
+    /// STOP: a running request ends ABORTED (stopped), mode STOPPED, immediate stop.
+    Stop,
+    /// ESTOP: as STOP, and the emergency stop latches.
+    Estop,
+}
+
 /// The mechanisms both cycles share, with the state they keep.
 pub struct LayerCore {
     sender: u32,
@@ -288,6 +314,28 @@ impl LayerCore {
         }
     }
 
+    /// The gate's last word on a command: refused with `verdict`'s reason (counted; a new
+    /// TARGET, `target` = its request id and kind, ends REJECTED) or accepted. Returns
+    /// whether it was accepted.
+    pub fn conclude(
+        &mut self,
+        header: &Header,
+        target: Option<(u64, u32)>,
+        motion: bool,
+        verdict: Result<(), Rejection>,
+    ) -> bool {
+        match verdict {
+            Ok(()) => {
+                self.accept(header, motion);
+                true
+            }
+            Err(r) => {
+                self.refuse(header, target, r);
+                false
+            }
+        }
+    }
+
     /// Records an accepted command; a motion command clears the lease-expired state.
     pub fn accept(&mut self, header: &Header, motion: bool) {
         self.gate.accept(header);
@@ -310,6 +358,36 @@ impl LayerCore {
         }
         let (result, error) = result();
         self.requests.end(now_ns, outcome, why, result, error);
+    }
+
+    /// Applies an accepted command's [`Transition`]; `result` gives the report's result if
+    /// it ends a running request.
+    pub fn apply(&mut self, now_ns: u64, t: Transition, result: impl FnOnce() -> ([f64; 6], f64)) {
+        match t {
+            Transition::Direct { stamp_ns } => {
+                self.finish(now_ns, Outcome::Aborted, Detail::Superseded, result);
+                self.gate.direct(now_ns, stamp_ns);
+            }
+            Transition::Target {
+                header,
+                request_id,
+                kind,
+                deadline_ns,
+            } => {
+                self.requests
+                    .start(now_ns, &header, request_id, kind, deadline_ns);
+                self.gate.target();
+            }
+            Transition::Stop | Transition::Estop => {
+                self.finish(now_ns, Outcome::Aborted, Detail::Stopped, result);
+                if t == Transition::Estop {
+                    self.gate.estop();
+                } else {
+                    self.gate.stop();
+                }
+                self.stop_now = true;
+            }
+        }
     }
 
     /// A safety rule ends the running target (lease expired, deadline passed, blocked for

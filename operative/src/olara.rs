@@ -28,7 +28,7 @@
 //!   sent in every `ARM_B_CMD` until STOP, ESTOP or the opposite request.
 
 use crate::io::ArmIo;
-use crate::layer::{FromKnowledgeBase, LayerCore, MAX_RX_PER_CYCLE, cards_ok};
+use crate::layer::{FromKnowledgeBase, LayerCore, MAX_RX_PER_CYCLE, Transition, cards_ok};
 use crate::movement::{JointLimits, Joints, Movement, Progress};
 use crate::supervision::{COMMANDS_PER_CYCLE, CardMonitor, Rejection, all_finite};
 use crate::{IceoryxArmIo, MemoryArmIo};
@@ -253,12 +253,10 @@ impl Olara {
                 .start_target(&cmd.q, &v)
                 .map_err(|_| Rejection::NoProfile);
         }
-        if let Err(r) = verdict {
-            let target = is_target.then_some((cmd.request_id, cmd.kind));
-            self.core.refuse(&cmd.header, target, r);
+        let target = is_target.then_some((cmd.request_id, cmd.kind));
+        if !self.core.conclude(&cmd.header, target, motion, verdict) {
             return;
         }
-        self.core.accept(&cmd.header, motion);
         let Ok(kind) = kind else { return };
         match kind {
             ArmCmdKind::Target if arrival == Arrival::Renewal => {
@@ -270,32 +268,27 @@ impl Olara {
                 }
             }
             ArmCmdKind::Velocity => {
-                self.finish(now_ns, Outcome::Aborted, Detail::Superseded);
-                self.core.gate.direct(now_ns, cmd.header.stamp_ns);
+                let stamp_ns = cmd.header.stamp_ns;
+                self.transition(now_ns, Transition::Direct { stamp_ns });
                 self.qd_ref = cmd.qd;
                 self.request_id = cmd.request_id;
                 self.phase = ArmPhase::Moving;
             }
             ArmCmdKind::Target => {
-                self.core.requests.start(
-                    now_ns,
-                    &cmd.header,
-                    cmd.request_id,
-                    cmd.kind,
-                    cmd.deadline_ns,
-                );
-                self.core.gate.target();
+                self.transition(now_ns, target_transition(cmd));
                 self.request_id = cmd.request_id;
                 self.phase = ArmPhase::Moving;
             }
-            ArmCmdKind::Stop => {
-                self.finish(now_ns, Outcome::Aborted, Detail::Stopped);
-                self.core.gate.stop();
-                self.hold_now();
-            }
-            ArmCmdKind::Estop => {
-                self.finish(now_ns, Outcome::Aborted, Detail::Stopped);
-                self.core.gate.estop();
+            ArmCmdKind::Stop | ArmCmdKind::Estop => {
+                let estop = kind == ArmCmdKind::Estop;
+                self.transition(
+                    now_ns,
+                    if estop {
+                        Transition::Estop
+                    } else {
+                        Transition::Stop
+                    },
+                );
                 self.hold_now();
             }
             ArmCmdKind::Reset => {
@@ -309,6 +302,12 @@ impl Olara {
             ArmCmdKind::GripperClose => self.gripper_cmd = gripper_cmd::CLOSE,
             ArmCmdKind::None => {}
         }
+    }
+
+    /// Applies an accepted command's transition, with the arm's report result.
+    fn transition(&mut self, now_ns: u64, t: Transition) {
+        let (q, target) = (self.q_meas, *self.movement.target());
+        self.core.apply(now_ns, t, || report_result(q, target));
     }
 
     /// STOP and ESTOP: the joints and the gripper hold, the commands go out at once.
@@ -471,6 +470,16 @@ impl Olara {
         };
         io.publish_state(&self.state);
         self.core.publish_tail(now_ns, flags, io);
+    }
+}
+
+/// The transition of an accepted new TARGET command.
+fn target_transition(cmd: &ArmCommand) -> Transition {
+    Transition::Target {
+        header: cmd.header,
+        request_id: cmd.request_id,
+        kind: cmd.kind,
+        deadline_ns: cmd.deadline_ns,
     }
 }
 

@@ -39,7 +39,7 @@
 //!   differencing (`Odometry::update_ticks_checked`) integrates them.
 
 use crate::io::BaseIo;
-use crate::layer::{FromKnowledgeBase, LayerCore, MAX_RX_PER_CYCLE};
+use crate::layer::{FromKnowledgeBase, LayerCore, MAX_RX_PER_CYCLE, Transition};
 use crate::navigation::{NavState, Navigator};
 use crate::supervision::{COMMANDS_PER_CYCLE, CardMonitor, Rejection, all_finite};
 use crate::{IceoryxBaseIo, MemoryBaseIo};
@@ -307,6 +307,13 @@ impl Olmra {
             .finish(now_ns, outcome, why, || report_result(p, target));
     }
 
+    /// Applies an accepted command's transition, with the base's report result.
+    fn transition(&mut self, now_ns: u64, t: Transition) {
+        self.leave_blocked();
+        let (p, target) = (self.odometry.pose(), self.target);
+        self.core.apply(now_ns, t, || report_result(p, target));
+    }
+
     fn leave_blocked(&mut self) {
         if matches!(self.phase, TargetPhase::Blocked { .. }) {
             self.phase = TargetPhase::Driving;
@@ -328,15 +335,13 @@ impl Olmra {
             Ok(BaseCmdKind::Stop | BaseCmdKind::Estop | BaseCmdKind::Reset) => (false, Ok(())),
             Err(e) => (false, Err(Rejection::UnknownKind(e.value))),
         };
-        if let Err(r) = self
+        let verdict = self
             .core
-            .check(now_ns, &cmd.header, motion, cards_ok, validity)
-        {
-            let target = is_target.then_some((cmd.request_id, cmd.kind));
-            self.core.refuse(&cmd.header, target, r);
+            .check(now_ns, &cmd.header, motion, cards_ok, validity);
+        let target = is_target.then_some((cmd.request_id, cmd.kind));
+        if !self.core.conclude(&cmd.header, target, motion, verdict) {
             return;
         }
-        self.core.accept(&cmd.header, motion);
         let Ok(kind) = kind else { return };
         match kind {
             BaseCmdKind::Target if arrival == Arrival::Renewal => {
@@ -349,34 +354,25 @@ impl Olmra {
                 }
             }
             BaseCmdKind::Velocity => {
-                self.finish(now_ns, Outcome::Aborted, Detail::Superseded);
-                self.core.gate.direct(now_ns, cmd.header.stamp_ns);
+                let stamp_ns = cmd.header.stamp_ns;
+                self.transition(now_ns, Transition::Direct { stamp_ns });
                 self.cmd_v = cmd.v;
                 self.cmd_omega = cmd.omega;
                 self.request_id = cmd.request_id;
                 self.phase = TargetPhase::Driving;
             }
             BaseCmdKind::Target => {
-                self.core.requests.start(
-                    now_ns,
-                    &cmd.header,
-                    cmd.request_id,
-                    cmd.kind,
-                    cmd.deadline_ns,
-                );
-                self.core.gate.target();
+                let t = Transition::Target {
+                    header: cmd.header,
+                    request_id: cmd.request_id,
+                    kind: cmd.kind,
+                    deadline_ns: cmd.deadline_ns,
+                };
+                self.transition(now_ns, t);
                 self.set_target(cmd);
             }
-            BaseCmdKind::Stop => {
-                self.finish(now_ns, Outcome::Aborted, Detail::Stopped);
-                self.core.gate.stop();
-                self.core.stop_now();
-            }
-            BaseCmdKind::Estop => {
-                self.finish(now_ns, Outcome::Aborted, Detail::Stopped);
-                self.core.gate.estop();
-                self.core.stop_now();
-            }
+            BaseCmdKind::Stop => self.transition(now_ns, Transition::Stop),
+            BaseCmdKind::Estop => self.transition(now_ns, Transition::Estop),
             BaseCmdKind::Reset => self.core.gate.reset(),
             BaseCmdKind::None => {}
         }
