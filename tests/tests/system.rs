@@ -533,11 +533,20 @@ fn an_operative_layer_killed_with_sigkill_restarts_and_runs() {
         .expect("first run publishes");
     base.signal(SIGKILL);
     assert!(base.wait_exit(Duration::from_secs(5)).is_some());
+    // What the killed process published is drained; only a state stamped after the
+    // restart can come from the new process.
+    while let Ok(Some(_)) = base_sub.receive() {}
+    let restarted_at = now_ns();
     // Restart with the same command, no clean-up in between.
     let _base = olmra(&robot, world.start, &[]);
-    let fresh =
-        wait_for::<BaseStateTopic>(&base_sub, Duration::from_secs(20), |s| s.header.seq < 50)
-            .expect("the restarted layer publishes");
+    let fresh = wait_for::<BaseStateTopic>(&base_sub, Duration::from_secs(20), |s| {
+        s.header.stamp_ns > restarted_at
+    })
+    .expect("the restarted layer publishes");
+    assert!(
+        fresh.header.seq < 1000,
+        "a new process counts from the start: {fresh:?}"
+    );
     assert_eq!(
         fresh.mode,
         Mode::Idle.code(),
@@ -560,9 +569,19 @@ fn an_operative_layer_killed_with_sigkill_restarts_and_runs() {
     wait_for::<ArmStateTopic>(&arm_sub, Duration::from_secs(20), |_| true).unwrap();
     arm.signal(SIGKILL);
     arm.wait_exit(Duration::from_secs(5)).unwrap();
+    while let Ok(Some(_)) = arm_sub.receive() {}
+    let restarted_at = now_ns();
     let _arm = olara(&robot, &[]);
-    wait_for::<ArmStateTopic>(&arm_sub, Duration::from_secs(20), |s| s.header.seq < 50)
-        .expect("restarted arm publishes");
+    wait_for::<ArmStateTopic>(&arm_sub, Duration::from_secs(20), |s| {
+        s.header.stamp_ns > restarted_at
+    })
+    .expect("restarted arm publishes");
+    // And it works: the restarted OLARA reaches a joint target.
+    let q = [0.3, 0.2, 0.5, -0.2, 0.1, 0.4];
+    let out = console
+        .arm(q, [0.0; 6], Duration::from_secs(30), |_| {})
+        .unwrap();
+    assert_eq!(out, Followed::Reached, "{:?}", console.last_report);
 }
 
 #[test]
