@@ -14,6 +14,7 @@ use crate::load::Load;
 use crate::plot::{self, Panel, Series};
 use crate::report::{self, Table, Us, percentiles_json, ratio, ratio_value};
 use rt_core::config::KnowledgeBase;
+use rt_core::requests::Detail;
 use rt_core::stats::{AtomicHistogram, HistogramSnapshot, Percentiles};
 use serde_json::{Map, Value, json};
 
@@ -129,6 +130,10 @@ pub fn main(args: &BenchArgs) -> i32 {
         slices * slice_s,
         if p.idle { "; loops idle (--idle)" } else { "" }
     );
+    let throttling = rt_throttling();
+    if let Some(t) = &throttling {
+        println!("{t}");
+    }
     let slice = LoopParams {
         duration_s: slice_s as f64,
         ..p.clone()
@@ -214,7 +219,8 @@ pub fn main(args: &BenchArgs) -> i32 {
     println!(
         "work done while measured: OLMRA navigating in {} of {} states read, drove {:.2} m, \
          {} targets given, {} reached, {} failed; OLARA on a profile in {} of {} states, {} \
-         targets given, {} reached, {} failed; {} commands rejected",
+         targets given, {} reached, {} failed; {} commands rejected (last reasons: OLMRA {}, \
+         OLARA {})",
         work.base_navigating,
         work.base_states,
         work.base_distance_m,
@@ -226,7 +232,9 @@ pub fn main(args: &BenchArgs) -> i32 {
         work.arm_targets,
         work.arm_reached,
         work.arm_failed,
-        work.rejected
+        work.rejected,
+        detail_name(work.last_rejection[0]),
+        detail_name(work.last_rejection[1])
     );
     let ct = ct.and_then(|c| {
         if c.turns == 0 {
@@ -271,6 +279,11 @@ pub fn main(args: &BenchArgs) -> i32 {
     json["turns"] = json!(slices);
     json["duration_s"] = json!(slices * slice_s);
     json["robot_binary"] = json!(exe.display().to_string());
+    json["rt_throttling"] = json!(throttling);
+    json["last_rejection"] = json!({
+        "olmra": detail_name(work.last_rejection[0]),
+        "olara": detail_name(work.last_rejection[1]),
+    });
     json["work"] = json!({
         "base_states": work.base_states,
         "base_navigating_states": work.base_navigating,
@@ -294,6 +307,31 @@ pub fn main(args: &BenchArgs) -> i32 {
     } else {
         0
     }
+}
+
+/// The name of a `Detail` code (`-` for none).
+fn detail_name(code: u32) -> String {
+    Detail::try_from(code).map_or_else(|e| e.to_string(), |d| d.name().to_owned())
+}
+
+/// The kernel's cap on SCHED_FIFO time per CPU (`sched_rt_runtime_us` of
+/// `sched_rt_period_us`), when it has one: a FIFO loop that never sleeps is stopped for
+/// the rest of each period, and so is every other FIFO thread of its CPU.
+fn rt_throttling() -> Option<String> {
+    let read = |f: &str| -> Option<i64> {
+        std::fs::read_to_string(format!("/proc/sys/kernel/{f}"))
+            .ok()?
+            .trim()
+            .parse()
+            .ok()
+    };
+    let (runtime, period) = (read("sched_rt_runtime_us")?, read("sched_rt_period_us")?);
+    (runtime >= 0 && runtime < period).then(|| {
+        format!(
+            "RT throttling on: SCHED_FIFO threads get at most {runtime} µs of every {period} µs \
+             per CPU (sched_rt_runtime_us)"
+        )
+    })
 }
 
 fn placement_text(p: &Placement) -> String {
@@ -438,8 +476,8 @@ impl Acc {
     /// Why the loop's figures are not reported, if they are not.
     fn refusal(&self, idle: bool) -> Option<String> {
         let what = match self.layer {
-            Layer::Base => "navigating (mode TARGET, target not reached)",
-            Layer::Arm => "on a profile (mode TARGET, target not reached, q_cmd moving)",
+            Layer::Base => "navigating (mode TARGET, target not reached, cards up)",
+            Layer::Arm => "on a profile (mode TARGET, target not reached, q_cmd moving, cards up)",
         };
         if idle {
             return None;

@@ -9,7 +9,9 @@
 //!   one lease, so that the 300 ms lease never lapses.
 //! - A state *worked* when the base was navigating (mode TARGET and not `TARGET_REACHED`)
 //!   or the arm was on a profile (mode TARGET, not `TARGET_REACHED`, and `q_cmd` moved
-//!   since the previous state received). The states come every cycle into a queue of a
+//!   since the previous state received), its cards answering (no `CARD_SILENT` or
+//!   `CARD_FAULT`: the layer holds a target while a card is down). The first target goes
+//!   out once a state says the cards answer. The states come every cycle into a queue of a
 //!   few; the bench reads them every 2 ms, so it samples most of them (the sequence
 //!   numbers say how many were published).
 //! - The loop statistics come from each loop's `AgentStatus` (`base/status`,
@@ -36,6 +38,10 @@ use std::fmt::Debug;
 /// A target that failed is followed by the next one after this long (ns), so that a
 /// loop refusing targets (not ready yet) is not flooded.
 const RETRY_NS: u64 = 50_000_000;
+
+/// A card silent or faulted: the layer holds its target (and refuses new ones) until it
+/// answers again, so such a state did not do the work.
+const CARDS_DOWN: u32 = status::CARD_SILENT | status::CARD_FAULT;
 
 /// Of a loop's states: how many the bench read, how many of those worked, how many the
 /// loop published over the same span (by sequence number).
@@ -103,6 +109,8 @@ pub struct Work {
     pub arm_failed: u64,
     /// Commands rejected by OLMRA and OLARA (their last published counts).
     pub rejected: u64,
+    /// Why each loop (OLMRA, OLARA) last refused a command (a `Detail` code, 0: never).
+    pub last_rejection: [u32; 2],
 }
 
 impl Work {
@@ -120,6 +128,11 @@ impl Work {
         self.arm_reached += o.arm_reached;
         self.arm_failed += o.arm_failed;
         self.rejected += o.rejected;
+        for (a, b) in self.last_rejection.iter_mut().zip(o.last_rejection) {
+            if b != 0 {
+                *a = b;
+            }
+        }
     }
 }
 
@@ -342,15 +355,17 @@ impl Commander {
         while let Ok(Some(sample)) = self.base_state.receive() {
             let s = *sample.payload();
             let reached = s.flags & status::TARGET_REACHED != 0;
-            let working = Mode::try_from(s.mode) == Ok(Mode::Target) && !reached;
+            let cards_ok = s.flags & CARDS_DOWN == 0;
+            let working = Mode::try_from(s.mode) == Ok(Mode::Target) && !reached && cards_ok;
             track.samples.push(Sample {
                 stamp_ns: s.header.stamp_ns,
                 seq: s.header.seq,
                 working,
             });
-            track.ready |= s.flags & status::CARD_SILENT == 0;
+            track.ready |= cards_ok;
             track.rejected = s.rejected;
             let w = &mut self.work;
+            w.last_rejection[0] = s.last_rejection;
             w.base_states += 1;
             w.base_navigating += u64::from(working);
             if let Some((x, y)) = self.last_pose {
@@ -372,14 +387,17 @@ impl Commander {
             let reached = s.flags & status::TARGET_REACHED != 0;
             let moving = self.last_q_cmd.is_some_and(|q| q != s.q_cmd);
             self.last_q_cmd = Some(s.q_cmd);
-            let working = Mode::try_from(s.mode) == Ok(Mode::Target) && !reached && moving;
+            let cards_ok = s.flags & CARDS_DOWN == 0;
+            let working =
+                Mode::try_from(s.mode) == Ok(Mode::Target) && !reached && moving && cards_ok;
             track.samples.push(Sample {
                 stamp_ns: s.header.stamp_ns,
                 seq: s.header.seq,
                 working,
             });
-            track.ready |= s.flags & status::CARD_SILENT == 0;
+            track.ready |= cards_ok;
             track.rejected = s.rejected;
+            self.work.last_rejection[1] = s.last_rejection;
             self.work.arm_states += 1;
             self.work.arm_profiling += u64::from(working);
             reached_now |= reached && current == Some(s.request_id);
