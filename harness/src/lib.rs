@@ -7,6 +7,7 @@
 //! - [`replay`]: a trace's card frames into one operative layer; its commands come out.
 //! - [`golden`]: the committed lockstep trace of each shipped world, and the check that a
 //!   fresh run reproduces it byte for byte.
+//! - [`rigs`]: the fake cards and single-layer rigs the operative layers' tests share.
 //! - [`cli`]: the `harness` command line (`harness lockstep`, `harness replay`,
 //!   `harness golden`), also `robot harness ...`.
 //!
@@ -19,3 +20,4 @@ pub mod cli;
 pub mod golden;
 pub mod lockstep;
 pub mod replay;
+pub mod rigs;
