@@ -16,7 +16,7 @@ use clap::{Parser, Subcommand};
 use operative::run::Role;
 use rt_core::can::replay::{read_trace, write_trace};
 use sim_plant::World;
-use sim_plant::cli::load;
+use sim_plant::cli::{Common, load};
 use std::ffi::OsString;
 use std::path::PathBuf;
 
@@ -29,20 +29,6 @@ use std::path::PathBuf;
 struct Cli {
     #[command(subcommand)]
     command: Command,
-}
-
-/// Options every mode shares.
-#[derive(clap::Args)]
-struct Common {
-    /// World: a built-in name (open_floor, corridor_box, cluttered_room) or a TOML file.
-    #[arg(long, default_value = "open_floor")]
-    world: String,
-    /// Knowledge-base file (default: the embedded RobuTER/ULM one).
-    #[arg(long)]
-    config: Option<PathBuf>,
-    /// Seed of the plant's noise and slip.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
 }
 
 #[derive(Subcommand)]

@@ -30,18 +30,18 @@ struct Cli {
     command: Command,
 }
 
-/// Options every mode shares.
+/// The options every mode of a plant-running command shares (also `harness`'s).
 #[derive(clap::Args)]
-struct Common {
+pub struct Common {
     /// World: a built-in name (open_floor, corridor_box, cluttered_room) or a TOML file.
     #[arg(long, default_value = "open_floor")]
-    world: String,
+    pub world: String,
     /// Knowledge-base file (default: the embedded RobuTER/ULM one).
     #[arg(long)]
-    config: Option<PathBuf>,
+    pub config: Option<PathBuf>,
     /// Seed of the plant's noise and slip.
     #[arg(long, default_value_t = 0)]
-    seed: u64,
+    pub seed: u64,
 }
 
 #[derive(Subcommand)]
