@@ -16,7 +16,7 @@ use rt_core::config::KnowledgeBase;
 use rt_core::odometry::{Odometry, Pose2, Wheels};
 use rt_core::sensing::ObstacleSet;
 use std::hint::black_box;
-use std::time::{Duration, SystemTime};
+use std::time::{Duration, Instant, SystemTime};
 
 /// Loop period the steps are computed for (s).
 const DT_BASE: f64 = 0.005;
@@ -47,11 +47,25 @@ const PARTS: &[(&str, &str, &str)] = &[
         "update_ticks",
         "encoder counts → pose (eq. 3-7)",
     ),
-    ("navigation", "step_free", "Navigator::step, no obstacle"),
     (
         "navigation",
-        "step_corridor",
-        "Navigator::step, corridor + box, 284 points",
+        "track_free",
+        "Navigator::step (the cycle's half), no obstacle",
+    ),
+    (
+        "navigation",
+        "track_corridor",
+        "Navigator::step (the cycle's half), corridor + box, 284 points",
+    ),
+    (
+        "navigation",
+        "plan_free",
+        "one planner round (off the cycle), no obstacle",
+    ),
+    (
+        "navigation",
+        "plan_corridor",
+        "one planner round (off the cycle), corridor + box",
     ),
     ("movement", "step_target", "Ruckig profile step, 6 joints"),
     (
@@ -175,11 +189,15 @@ fn corridor() -> ObstacleSet {
     o
 }
 
-/// Steps the navigator with the pose integrated from its own commands, starting over when
-/// the target is reached or after 20 s of motion.
+/// The navigation as OLMRA's process runs it, its two halves measured apart: `track_*` is
+/// the cycle's step (the tracker, planner moved out), `plan_*` one round of the planner
+/// (every `plan_period`, off the cycle). The pose is integrated from the commands; the run
+/// starts over at the target or after 20 s of motion.
 fn nav_bench(c: &mut Criterion, name: &str, obstacles: ObstacleSet) {
     let kb = KnowledgeBase::embedded();
     let mut nav = Navigator::new(&kb.navigation, &kb.base, &kb.safety);
+    let mut planner = nav.detach_planner().expect("the planner starts inline");
+    let every = (kb.navigation.plan_period / DT_BASE).round().max(1.0) as u32;
     let target = Pose2 {
         x: 4.0,
         y: 0.0,
@@ -187,29 +205,57 @@ fn nav_bench(c: &mut Criterion, name: &str, obstacles: ObstacleSet) {
     };
     let mut pose = Pose2::default();
     let mut steps = 0u32;
-    c.benchmark_group("navigation").bench_function(name, |b| {
-        b.iter(|| {
-            let cmd = nav.step(pose, target, black_box(&obstacles), DT_BASE);
-            pose = rt_core::odometry::step(
-                pose,
-                (cmd.v - cmd.omega * kb.base.half_track) * DT_BASE,
-                (cmd.v + cmd.omega * kb.base.half_track) * DT_BASE,
-                kb.base.half_track,
-            );
-            steps += 1;
-            if steps > 4000 || (pose.x - target.x).hypot(pose.y - target.y) < 0.05 {
-                pose = Pose2::default();
-                nav.reset();
-                steps = 0;
+    let mut step = |nav: &mut Navigator, timed: &mut Duration| {
+        let t = Instant::now();
+        let cmd = nav.step(pose, target, black_box(&obstacles), DT_BASE);
+        *timed += t.elapsed();
+        pose = rt_core::odometry::step(
+            pose,
+            (cmd.v - cmd.omega * kb.base.half_track) * DT_BASE,
+            (cmd.v + cmd.omega * kb.base.half_track) * DT_BASE,
+            kb.base.half_track,
+        );
+        steps += 1;
+        if steps > 4000 || (pose.x - target.x).hypot(pose.y - target.y) < 0.05 {
+            pose = Pose2::default();
+            nav.reset();
+            steps = 0;
+        }
+        black_box(cmd);
+    };
+    let mut g = c.benchmark_group("navigation");
+    g.bench_function(format!("track_{name}"), |b| {
+        b.iter_custom(|iters| {
+            let mut timed = Duration::ZERO;
+            for i in 0..iters {
+                if i % u64::from(every) == 0 {
+                    planner.round(); // untimed: the planner's thread
+                }
+                step(&mut nav, &mut timed);
             }
-            black_box(cmd)
+            timed
+        })
+    });
+    g.bench_function(format!("plan_{name}"), |b| {
+        b.iter_custom(|iters| {
+            let mut timed = Duration::ZERO;
+            for _ in 0..iters {
+                let mut untimed = Duration::ZERO;
+                for _ in 0..every {
+                    step(&mut nav, &mut untimed);
+                }
+                let t = Instant::now();
+                planner.round();
+                timed += t.elapsed();
+            }
+            timed
         })
     });
 }
 
 fn navigation(c: &mut Criterion) {
-    nav_bench(c, "step_free", ObstacleSet::new());
-    nav_bench(c, "step_corridor", corridor());
+    nav_bench(c, "free", ObstacleSet::new());
+    nav_bench(c, "corridor", corridor());
 }
 
 fn movement(c: &mut Criterion) {
