@@ -16,6 +16,7 @@ use rt_core::frames::{Header, Report, status};
 use rt_core::requests::{Arrival, Detail, LeasedCommand, Mode, Outcome, RequestTracker};
 use rt_core::services::{Ipc, ServiceError};
 use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
 
 /// At most this many CAN frames are drained per cycle (the rest wait for the next one).
 pub const MAX_RX_PER_CYCLE: usize = 128;
@@ -53,6 +54,10 @@ pub trait OperativeLayer: Sized + Send + 'static {
     fn open_io(node: &Node<Ipc>, robot: &str) -> Result<Self::IceoryxIo, ServiceError>;
     /// Sends the final commands with the motors disabled (end of the loop).
     fn shutdown(&mut self, bus: &mut impl CanBus);
+    /// Moves the work that runs beside the loop out of the layer, for a thread of its own
+    /// (the layer then only exchanges with it, wait-free); `None` when it has none. Without
+    /// this call the layer does that work inline, deterministically (lockstep, replay).
+    fn companion(&mut self) -> Option<Companion>;
 
     /// The cycle period (ns).
     fn period_ns(&self) -> u64 {
@@ -80,6 +85,26 @@ pub trait OperativeLayer: Sized + Send + 'static {
     }
 }
 
+/// Work of a layer that runs beside its loop, on a thread of normal (not realtime)
+/// priority, such as OLMRA's planner. The loop never waits for it.
+pub struct Companion {
+    /// Thread name.
+    pub name: String,
+    /// CPU to pin it to (none: any).
+    pub cpu: Option<usize>,
+    /// The work: runs until the flag is set, then says what it did in a line.
+    pub run: Box<dyn FnOnce(&AtomicBool) -> String + Send>,
+}
+
+impl std::fmt::Debug for Companion {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Companion")
+            .field("name", &self.name)
+            .field("cpu", &self.cpu)
+            .finish_non_exhaustive()
+    }
+}
+
 /// Implements [`OperativeLayer`] for a layer type with a `core` field and an inherent
 /// `shutdown`, and [`Step`] for every io of its io trait.
 #[macro_export]
@@ -104,6 +129,10 @@ macro_rules! operative_layer {
 
             fn shutdown(&mut self, bus: &mut impl rt_core::can::CanBus) {
                 <$layer>::shutdown(self, bus);
+            }
+
+            fn companion(&mut self) -> Option<$crate::layer::Companion> {
+                <$layer>::companion(self)
             }
         }
 

@@ -492,6 +492,13 @@ fn report_result(q: Joints, target: Joints) -> ([f64; 6], f64) {
     (q, error)
 }
 
+impl Olara {
+    /// OLARA has no work beside its loop.
+    pub fn companion(&mut self) -> Option<crate::layer::Companion> {
+        None
+    }
+}
+
 crate::operative_layer!(Olara, "OLARA", ArmCommand, ArmIo, MemoryArmIo, IceoryxArmIo);
 
 impl FromKnowledgeBase for Olara {

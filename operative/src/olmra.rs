@@ -39,7 +39,7 @@
 //!   differencing (`Odometry::update_ticks_checked`) integrates them.
 
 use crate::io::BaseIo;
-use crate::layer::{FromKnowledgeBase, LayerCore, MAX_RX_PER_CYCLE, Transition};
+use crate::layer::{Companion, FromKnowledgeBase, LayerCore, MAX_RX_PER_CYCLE, Transition};
 use crate::navigation::{NavState, Navigator};
 use crate::supervision::{COMMANDS_PER_CYCLE, CardMonitor, Rejection, all_finite};
 use crate::{IceoryxBaseIo, MemoryBaseIo};
@@ -48,7 +48,7 @@ use rt_core::can::{CanBus, load::loop_divider};
 use rt_core::config::{BaseGeometry, KnowledgeBase, LaserConfig, SafetyLimits, SonarConfig};
 use rt_core::frames::{BaseCommand, BaseState, Header, SonarRing, status};
 use rt_core::odometry::{Odometry, Pose2, Wheels, wrap_angle};
-use rt_core::requests::{Arrival, BaseCmdKind, Detail, Mode, Outcome};
+use rt_core::requests::{Arrival, BaseCmdKind, Detail, Mode, Outcome, PlanState};
 use rt_core::sensing::{LaserMemory, ObstacleSet, SonarBelt, proximity, sonar_points};
 
 /// An encoder increment implying a wheel speed above this multiple of the wheel speed
@@ -64,6 +64,13 @@ pub const ENCODER_DT_FLOOR: f64 = 0.02;
 /// OBSTACLE and the base stops (s).
 pub const BLOCKED_GIVE_UP: f64 = 10.0;
 
+/// The wheels count as standing still after this long with zero measured speeds (ns).
+pub const STILL_NS: u64 = 50_000_000;
+
+/// A target is reported reached after this long settling at most, the wheels still or not
+/// (ns): an encoder that never reads zero must not hold the report back.
+pub const SETTLE_MAX_NS: u64 = 500_000_000;
+
 /// Where the base is with its target (meaningful in TARGET mode).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum TargetPhase {
@@ -73,6 +80,14 @@ pub enum TargetPhase {
     Blocked {
         /// When the way was first found blocked (ns).
         since_ns: u64,
+    },
+    /// At the target, commanded to zero: waiting for the wheels to stand still (since
+    /// `since_ns`), so that the report gives the pose the base rests at.
+    Settling {
+        /// When the navigation first said reached (ns).
+        since_ns: u64,
+        /// Since when the measured wheel speeds have been zero (ns), if they are.
+        still_ns: Option<u64>,
     },
     /// Reached: the base holds it at zero velocity until the next command.
     Reached,
@@ -87,6 +102,7 @@ struct Params {
     safety: SafetyLimits,
     v_max: f64,
     omega_max: f64,
+    planner_cpu: Option<usize>,
 }
 
 /// The operative layer of the mobile base.
@@ -145,6 +161,7 @@ impl Olmra {
                 safety: kb.safety.clone(),
                 v_max: kb.navigation.v_max,
                 omega_max: kb.navigation.omega_max,
+                planner_cpu: kb.navigation.planner_cpu,
             },
             status_fault: false,
             odometry: Odometry::new(&kb.base, initial),
@@ -170,6 +187,27 @@ impl Olmra {
             state: BaseState::default(),
             ring: SonarRing::default(),
         }
+    }
+
+    /// The navigation's planner, for a thread of its own beside the loop (see
+    /// [`Navigator::detach_planner`]).
+    pub fn companion(&mut self) -> Option<Companion> {
+        let task = self.navigator.detach_planner()?;
+        let period = task.period();
+        Some(Companion {
+            name: "olmra-planner".into(),
+            cpu: self.p.planner_cpu,
+            run: Box::new(move |stop| {
+                let s = task.run(stop);
+                format!(
+                    "planner every {:.0} ms: {} rounds, mean {:.2} ms, longest {:.2} ms",
+                    period.as_secs_f64() * 1e3,
+                    s.rounds,
+                    s.mean_round * 1e3,
+                    s.max_round * 1e3
+                )
+            }),
+        })
     }
 
     /// The state published by the last step.
@@ -457,6 +495,20 @@ impl Olmra {
         );
         match nav.state {
             NavState::Reached => {
+                let (since_ns, still_ns) = match self.phase {
+                    TargetPhase::Settling { since_ns, still_ns } => (since_ns, still_ns),
+                    _ => (now_ns, None),
+                };
+                let still_ns = if self.wheel_meas == Wheels::default() {
+                    still_ns.or(Some(now_ns))
+                } else {
+                    None
+                };
+                let settled = still_ns.is_some_and(|t| now_ns.saturating_sub(t) >= STILL_NS);
+                if !settled && now_ns.saturating_sub(since_ns) < SETTLE_MAX_NS {
+                    self.phase = TargetPhase::Settling { since_ns, still_ns };
+                    return (0.0, 0.0);
+                }
                 self.phase = TargetPhase::Reached;
                 self.core.stop_now();
                 self.finish(now_ns, Outcome::Done, Detail::None);
@@ -516,7 +568,10 @@ impl Olmra {
         let immediate = self.core.stopping_now()
             || !self.core.gate.is_moving_mode()
             || self.proximity_stop
-            || self.phase == TargetPhase::Reached;
+            || matches!(
+                self.phase,
+                TargetPhase::Reached | TargetPhase::Settling { .. }
+            );
         if immediate {
             self.wheel_cmd = Wheels::default();
             self.nav_resync = true;
@@ -582,7 +637,11 @@ impl Olmra {
             last_cmd_seq: self.core.gate.last_cmd_seq(),
             request_id: self.request_id,
             last_rejection: self.core.last_rejection_code(),
-            _reserved: 0,
+            plan_state: if self.navigating() {
+                self.navigator.plan_state().code()
+            } else {
+                PlanState::None.code()
+            },
         };
         io.publish_state(&self.state);
         if self.ring_ready {

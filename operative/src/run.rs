@@ -8,7 +8,7 @@
 //! the motors disabled, the thread is joined and [`execute`] returns.
 
 use crate::counters::LayerCounters;
-use crate::layer::{FromKnowledgeBase, OperativeLayer, Step};
+use crate::layer::{Companion, FromKnowledgeBase, OperativeLayer, Step};
 use crate::olara::Olara;
 use crate::olmra::Olmra;
 use iceoryx2::node::Node;
@@ -501,8 +501,12 @@ fn execute_layer<L: FromKnowledgeBase>(
 ) -> Result<RunSummary, RunError> {
     let Plan { options, kb, load } = plan;
     let role = options.role;
-    let layer = L::build(&kb, options.initial_pose);
+    let mut layer = L::build(&kb, options.initial_pose);
     let (counters, sender) = (layer.counters(), layer.sender());
+    let companion = match layer.companion() {
+        Some(c) => Some(spawn_companion(c, Arc::clone(&stop)).map_err(RunError::Spawn)?),
+        None => None,
+    };
     let (recorder, tap) = match &options.record {
         Some(path) => {
             let (r, t) = Recorder::spawn(path).map_err(|source| RunError::Record {
@@ -566,6 +570,12 @@ fn execute_layer<L: FromKnowledgeBase>(
     }
     stop.store(true, Ordering::Release);
     let joined = handle.join().map_err(|_| RunError::Panicked)?;
+    if let Some(c) = companion {
+        match c.join() {
+            Ok(line) => tracing::info!("{line}"),
+            Err(_) => tracing::error!("the {} thread panicked", role.agent_name()),
+        }
+    }
     status.publish();
     let recording = match recorder {
         Some(r) => Some(r.finish().map_err(|source| RunError::Record {
@@ -579,6 +589,24 @@ fn execute_layer<L: FromKnowledgeBase>(
         report,
         counters: counters.load(),
         recording,
+    })
+}
+
+/// Starts a layer's companion on a thread of normal priority, pinned to its CPU when it
+/// has one (a CPU that cannot be had is said, and the thread runs unpinned).
+fn spawn_companion(
+    c: Companion,
+    stop: Arc<AtomicBool>,
+) -> std::io::Result<std::thread::JoinHandle<String>> {
+    let Companion { name, cpu, run } = c;
+    let thread = name.clone();
+    std::thread::Builder::new().name(thread).spawn(move || {
+        if let Some(cpu) = cpu
+            && let Err(e) = rt_core::cycle::pin_to(cpu)
+        {
+            tracing::warn!("{name}: not pinned to CPU {cpu}: {e}");
+        }
+        run(&stop)
     })
 }
 

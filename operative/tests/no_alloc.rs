@@ -21,7 +21,7 @@ use rt_core::frames::{
     ARM_JOINTS, ArmCommand, ArmState, BaseCommand, BaseState, Header, LaserScan, agent,
 };
 use rt_core::odometry::Pose2;
-use rt_core::requests::{ArmCmdKind, BaseCmdKind, Mode};
+use rt_core::requests::{ArmCmdKind, BaseCmdKind, Mode, PlanState};
 use rt_core::services::{
     self, ArmCommandTopic, ArmStateTopic, BaseCommandTopic, BaseStateTopic, LaserTopic,
 };
@@ -56,6 +56,28 @@ fn wall_scan(kb: &KnowledgeBase, x: f64) -> LaserScan {
         scan.ranges[i] = r as f32;
     }
     scan
+}
+
+/// A target driven at the loop's pace, the planner on a thread of its own (started and
+/// stopped by the caller); returns the steps whose state says a fresh plan was followed.
+fn base_with_planner_thread(rig: &mut BaseRig, scan: &LaserScan) -> usize {
+    rig.card.sonar[7] = 0.6;
+    let mut t = rig.command(BaseCmdKind::Target.code());
+    t.target = [2.0, 1.0, 0.3];
+    rig.send(t);
+    let mut followed = 0;
+    for _ in 0..400 {
+        let mut s = *scan;
+        s.header.stamp_ns = rig.now;
+        rig.io.set_laser(&s);
+        rig.step();
+        if rig.io.state().plan_state == PlanState::Following {
+            followed += 1;
+        }
+        // The loop's pace: the planner plans in wall-clock time.
+        std::thread::sleep(std::time::Duration::from_nanos(rig.period));
+    }
+    followed
 }
 
 fn base_in_every_mode(rig: &mut BaseRig, scan: &LaserScan) {
@@ -371,6 +393,24 @@ fn the_cycles_do_not_allocate() {
     arm.warm_up();
     let (v, ()) = allocations(|| base_in_every_mode(&mut base, &scan));
     assert_eq!(v, 0, "OLMRA allocated {v} times in its cycle");
+    // 1b. OLMRA as the process runs it: the planner on its own thread (which may allocate;
+    //     assert_no_alloc watches this thread only), the cycle exchanging with it.
+    let mut threaded = BaseRig::new();
+    threaded.warm_up();
+    let companion = threaded.olmra.companion().expect("OLMRA has a planner");
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let planner = {
+        let stop = std::sync::Arc::clone(&stop);
+        std::thread::spawn(move || (companion.run)(&stop))
+    };
+    let (v, followed) = allocations(|| base_with_planner_thread(&mut threaded, &scan));
+    stop.store(true, std::sync::atomic::Ordering::Release);
+    eprintln!("{}", planner.join().expect("the planner thread ends"));
+    assert_eq!(v, 0, "OLMRA with its planner thread allocated {v} times");
+    assert!(
+        followed > 100,
+        "the cycle followed the planner's plans in {followed} of 400 steps"
+    );
     let limits = arm.kb.arm.clone();
     let (v, ()) = allocations(|| arm_in_every_mode(&mut arm, &limits));
     assert_eq!(v, 0, "OLARA allocated {v} times in its cycle");

@@ -14,6 +14,9 @@ use std::path::{Path, PathBuf};
 /// The knowledge base shipped with the controller, compiled in (used when no file is given).
 pub const EMBEDDED_ROBUTER: &str = include_str!("../../config/robuter.toml");
 
+/// `navigation.plan_period_ms` when the file does not give it.
+pub const DEFAULT_PLAN_PERIOD_MS: f64 = 50.0;
+
 /// Why a knowledge-base file was refused: which file, which key, and why.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ConfigError {
@@ -270,6 +273,11 @@ pub struct NavigationParams {
     pub clearance: f64,
     /// Obstacles farther than this are ignored by the avoidance (m).
     pub lookahead: f64,
+    /// Period of the planning thread beside OLMRA's cycle (s): the navigation function,
+    /// the local search and the candidate motions are computed this often.
+    pub plan_period: f64,
+    /// CPU to pin the planning thread to (none: any CPU).
+    pub planner_cpu: Option<usize>,
 }
 
 /// The whole knowledge base of one robot, in SI units.
@@ -560,6 +568,8 @@ mod raw {
         alpha_max_deg_s2: f64,
         clearance_mm: f64,
         lookahead_mm: f64,
+        plan_period_ms: Option<f64>,
+        planner_cpu: Option<usize>,
     }
 
     fn agent(v: &mut Validator<'_>, name: &str, a: Agent, realtime: bool) -> AgentConfig {
@@ -943,7 +953,19 @@ mod raw {
                     * DEG,
                 clearance: v.range("navigation.clearance_mm", n.clearance_mm, 0.0, 5000.0) * MM,
                 lookahead: v.positive("navigation.lookahead_mm", n.lookahead_mm, 50_000.0) * MM,
+                plan_period: v.range(
+                    "navigation.plan_period_ms",
+                    n.plan_period_ms.unwrap_or(DEFAULT_PLAN_PERIOD_MS),
+                    1.0,
+                    1000.0,
+                ) * 1e-3,
+                planner_cpu: n.planner_cpu,
             };
+            if let Some(c) = n.planner_cpu
+                && c >= 1024
+            {
+                v.fail("navigation.planner_cpu", format!("{c} is not a CPU number"));
+            }
             if navigation.v_max > base.wheel_speed_max * base.wheel_radius {
                 v.fail(
                     "navigation.v_max_mm_s",

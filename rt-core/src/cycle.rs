@@ -415,8 +415,8 @@ fn prefault_stack(chunks: usize) {
     std::hint::black_box(&buf);
 }
 
-/// Pins the calling thread to `cpu`.
-fn pin_to(cpu: usize) -> Result<(), RtRefusal> {
+/// Pins the calling thread to `cpu` (also for the helper threads of a loop).
+pub fn pin_to(cpu: usize) -> Result<(), RtRefusal> {
     let allowed = core_affinity::get_core_ids().unwrap_or_default();
     if !allowed.iter().any(|c| c.id == cpu) {
         return Err(RtRefusal::CpuNotAvailable {

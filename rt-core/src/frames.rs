@@ -146,8 +146,9 @@ pub struct BaseState {
     /// Why the last refused command was refused (a [`Detail`](crate::requests::Detail)
     /// code; 0 before the first refusal).
     pub last_rejection: u32,
-    /// Reserved, 0.
-    pub _reserved: u32,
+    /// What the navigation follows (a [`PlanState`](crate::requests::PlanState) code): the
+    /// planner's newest plan, or, with none yet, turning in place or holding.
+    pub plan_state: u32,
 }
 
 /// A command to OLMRA.

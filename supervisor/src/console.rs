@@ -12,7 +12,7 @@ use rt_core::frames::{
     agent, status,
 };
 use rt_core::odometry::Pose2;
-use rt_core::requests::{ArmCmdKind, BaseCmdKind};
+use rt_core::requests::{ArmCmdKind, BaseCmdKind, PlanState};
 use rt_core::requests::{
     Detail, Lease, LeasedCommand, Mode, Outcome, REPORT_GRACE_NS, TARGET_RENEW_NS, report_from,
 };
@@ -466,7 +466,11 @@ pub fn base_line(s: &BaseState) -> String {
         mode_name(s.mode),
         flag_names(s.flags),
         s.rejected
-    )
+    ) + &match PlanState::try_from(s.plan_state) {
+        Ok(PlanState::None) => String::new(),
+        Ok(p) => format!("  {p}"),
+        Err(e) => format!("  {e}"),
+    }
 }
 
 /// One line about the arm (joint angles in degrees).

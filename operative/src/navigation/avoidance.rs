@@ -3,7 +3,8 @@
 //! direction, the room to turn in place, and the outline's clearance on the distance field.
 
 use super::grid::LocalMap;
-use super::{GRID_CELL, Navigator, RAY_LENGTH};
+use super::plan::PlanOutput;
+use super::{GRID_CELL, NavCore, RAY_LENGTH};
 use rt_core::odometry::Pose2;
 use rt_core::sensing::ObstacleSet;
 use std::f64::consts::{FRAC_PI_2, PI, TAU};
@@ -19,7 +20,7 @@ pub(super) struct Sweep {
     pub(super) overlap: bool,
 }
 
-impl Navigator {
+impl NavCore {
     /// Gathers the points that can matter to a sweep or a turn, in R_B: those seen now,
     /// exactly, and those the histogram grid remembers from earlier steps.
     pub(super) fn collect_near(&mut self, pose: Pose2, obstacles: &ObstacleSet) {
@@ -48,6 +49,57 @@ impl Navigator {
                 }
             }
         }
+    }
+
+    /// The tracker's working set: the points seen now, exactly, and those of the planner's
+    /// histogram grid (`plan`, R_A: remembered, and seen when it planned).
+    pub(super) fn collect_near_tracked(
+        &mut self,
+        pose: Pose2,
+        obstacles: &ObstacleSet,
+        plan: Option<&PlanOutput>,
+    ) {
+        self.near_len = 0;
+        for p in obstacles.points() {
+            let (x, y) = (f64::from(p[0]), f64::from(p[1]));
+            if x * x + y * y <= self.near_radius_sq {
+                self.keep([x, y]);
+            }
+        }
+        let Some(plan) = plan else {
+            return;
+        };
+        let (c, s) = (pose.theta.cos(), pose.theta.sin());
+        for w in plan.points() {
+            let (x, y) = (f64::from(w[0]) - pose.x, f64::from(w[1]) - pose.y);
+            let (bx, by) = (c * x + s * y, -s * x + c * y);
+            if bx * bx + by * by <= self.near_radius_sq {
+                self.keep([bx, by]);
+            }
+        }
+    }
+
+    /// The points of the histogram grid within the working set's reach of `pose` (R_A),
+    /// seen and remembered, into `out`; returns how many (at most its length).
+    pub(super) fn grid_points(&self, pose: Pose2, out: &mut [[f32; 2]]) -> usize {
+        let centre = LocalMap::world_cell(pose.x, pose.y);
+        // The tracker may have moved by a plan's age: a margin of a few cells.
+        let radius = self.near_radius_sq.sqrt() + 4.0 * GRID_CELL;
+        let reach = (radius / GRID_CELL).ceil() as i64 + 1;
+        let mut n = 0;
+        for dy in -reach..=reach {
+            for dx in -reach..=reach {
+                let Some((w, _)) = self.map.get([centre[0] + dx, centre[1] + dy]) else {
+                    continue;
+                };
+                let (x, y) = (w[0] - pose.x, w[1] - pose.y);
+                if x * x + y * y <= radius * radius && n < out.len() {
+                    out[n] = [w[0] as f32, w[1] as f32];
+                    n += 1;
+                }
+            }
+        }
+        n
     }
 
     /// Adds a point to the working set (its capacity holds a full disc of reach; a point

@@ -5,7 +5,7 @@
 
 use super::drive::Course;
 use super::{
-    BACK_LENGTH, MIN_FREE, Navigator, RAY_LENGTH, SECTORS, W_BACK, W_CLEARANCE, W_CURVE, W_TURN,
+    BACK_LENGTH, MIN_FREE, NavCore, RAY_LENGTH, SECTORS, W_BACK, W_CLEARANCE, W_CURVE, W_TURN,
 };
 use heapless::Vec as FixedVec;
 use rt_core::odometry::{Pose2, wrap_angle};
@@ -48,7 +48,7 @@ type Table = FixedVec<(f64, Choice), CANDIDATES>;
 /// the end of their straight run.
 type Pending = FixedVec<(usize, Pose2), { SECTORS + 1 }>;
 
-impl Navigator {
+impl NavCore {
     /// The best candidate motion of a driving step whose local path is not free, and the
     /// free travel behind the base (m); `None` when no motion is admissible.
     pub(super) fn choose(

@@ -4,7 +4,8 @@
 
 use super::avoidance::Sweep;
 use super::candidates::Choice;
-use super::{BACK_SPEED, FOLLOW_AHEAD, MIN_FREE, NavCommand, NavState, Navigator, SEARCH_ARRIVAL};
+use super::plan::PlanOutput;
+use super::{BACK_SPEED, FOLLOW_AHEAD, MIN_FREE, NavCommand, NavCore, NavState, SEARCH_ARRIVAL};
 use rt_core::odometry::{Pose2, wrap_angle};
 use std::f64::consts::TAU;
 
@@ -38,15 +39,15 @@ pub(super) struct Course {
     pub(super) ahead: Sweep,
 }
 
-impl Navigator {
+impl NavCore {
     /// Driving: straight to a near target in sight, else along the local path when it is
     /// free, else the best of the candidate motions. `local` is the target in R_B.
     pub(super) fn drive(
         &mut self,
         pose: Pose2,
-        target: Pose2,
         local: (f64, f64),
         room: (f64, f64),
+        plan: &PlanOutput,
         dt: f64,
     ) -> NavCommand {
         let course = self.course(local);
@@ -70,7 +71,7 @@ impl Navigator {
             }
             self.search.path_len = 0;
         }
-        let Some((choice, behind)) = self.choose(pose, target, &course, room) else {
+        let Some((choice, behind)) = self.planned_choice(pose, &course, room, plan) else {
             return self.hold(dt);
         };
         self.stalled = 0.0;
@@ -79,8 +80,39 @@ impl Navigator {
         self.execute(pose, &course, choice, behind, room, dt)
     }
 
+    /// The planner's candidate motion, still admissible from here: a direction the base
+    /// can turn to and whose sweep is free for the run it needs, a curve while straight
+    /// ahead is not overlapped, backing up while the way behind is free. With the free
+    /// travel behind the base (m).
+    fn planned_choice(
+        &self,
+        pose: Pose2,
+        course: &Course,
+        room: (f64, f64),
+        plan: &PlanOutput,
+    ) -> Option<(Choice, f64)> {
+        let behind = self.free_behind();
+        let choice = match plan.choice? {
+            Choice::Direction(heading) => {
+                let phi = wrap_angle(heading - pose.theta);
+                let turnable = (phi >= 0.0 && room.0 >= phi) || (phi < 0.0 && room.1 >= -phi);
+                let sw = self.sweep(phi.cos(), phi.sin(), course.commit);
+                (turnable && !sw.overlap && sw.free >= course.needed)
+                    .then_some(Choice::Direction(heading))?
+            }
+            Choice::Curve(k1, k2, free) => {
+                // The free length was found at the planner's pose: less what was driven since.
+                let driven = (pose.x - plan.pose.x).hypot(pose.y - plan.pose.y);
+                let free = free - driven;
+                (free > 0.0).then_some(Choice::Curve(k1, k2, free))?
+            }
+            Choice::Back => (behind >= MIN_FREE).then_some(Choice::Back)?,
+        };
+        Some((choice, behind))
+    }
+
     /// The course of a driving step towards `local`, the target in R_B.
-    fn course(&self, local: (f64, f64)) -> Course {
+    pub(super) fn course(&self, local: (f64, f64)) -> Course {
         let distance = local.0.hypot(local.1);
         let phi_target = local.1.atan2(local.0);
         let commit = self.commit.min(distance);
@@ -235,7 +267,7 @@ impl Navigator {
     /// The yaw rate of a turn in place towards `e` (rad): none until the base has nearly
     /// stopped, since turning while it still rolls sweeps the corners along an arc that
     /// the rotation room does not cover.
-    fn turn_in_place(&self, e: f64, room: (f64, f64)) -> f64 {
+    pub(super) fn turn_in_place(&self, e: f64, room: (f64, f64)) -> f64 {
         let rolling = (1.0 - self.v.abs() / TURN_SPEED).clamp(0.0, 1.0);
         self.steer(e, STEER_GAIN, room) * rolling
     }

@@ -21,16 +21,16 @@
 //!    every cell its cost to the target, through obstacles grown by the half width of the
 //!    outline, with an extra cost within `clearance` of that. The cells along the previous
 //!    path cost less, so the side chosen round an obstacle does not flip. A target off the
-//!    grid seeds its border at the straight-line distance. A round runs in phases over
-//!    several steps ([`PLAN_BUDGET`] cells a step) and is then swapped in.
+//!    grid seeds its border at the straight-line distance. The planner computes a whole
+//!    round each planning period.
 //! 3. **Local path.** The navigation function knows a disc, not a 1.02 m × 0.68 m outline:
 //!    it would send the base askew into a 0.95 m gap. A hybrid A* (Dolgov et al. 2008) over
 //!    (x, y, θ), with 0.2 m arcs and 30° turns in place as moves, the whole outline checked
 //!    on the grid's distance field at every move and the navigation function as heuristic,
 //!    finds the way for the outline some 3 m ahead — lining up before a narrow passage —
-//!    in about 10 steps (a few hundred nodes). The base follows it (aiming 0.4 m ahead,
-//!    stopping before each turn in place); the next search starts at once, favouring the
-//!    previous path (hysteresis).
+//!    over a few planning rounds (a few hundred nodes). The base follows it (aiming 0.4 m
+//!    ahead, stopping before each turn in place); the next search starts at once, favouring
+//!    the previous path (hysteresis).
 //! 4. **Masked polar histogram** (VFH+). Every step, and whatever is followed, the exact
 //!    points near the base (seen and remembered) decide: the outline turned to a direction
 //!    is swept straight ahead with a hard margin (free run, lateral clearance), and the
@@ -61,14 +61,28 @@
 //! opens. Like any planner on a local window it can be misled by what it has not seen: the
 //! piloting layer gives intermediate targets where a global plan is needed.
 //!
-//! # Realtime
+//! # Realtime: two halves
 //!
-//! [`Navigator::step`] runs inside the operative cycle: no allocation (the grids, about
-//! 1.5 MB, are allocated by [`Navigator::new`]), no lock, no I/O. Its work is bounded: the
-//! points near the base (at most [`OBSTACLE_CAPACITY`] seen plus the remembered cells of a
-//! disc), the candidates, one phase or [`PLAN_BUDGET`] cells of the navigation function and
-//! a bounded number of search expansions — the two budgets scaled to the period
-//! ([`BUDGET_PERIOD`]), so that a 1 kHz cycle does a fifth of the work of a 200 Hz one.
+//! The work is split between the cycle and a planner beside it.
+//!
+//! - The **[`Planner`]** keeps the histogram grid, computes the navigation function, runs
+//!   the local search and costs VFH+'s candidates (layers 1 to 3, and the choice of layer
+//!   4), from the newest [`PlanInput`] (pose, target, obstacles, velocities) every
+//!   `navigation.plan_period_ms`. Its work is heavy and varies with the scene (milliseconds).
+//! - The **tracker**, in [`Navigator::step`], does the bounded work of every cycle: the
+//!   working set (the points seen now, exactly, plus the planner's grid points near the
+//!   base), the sweeps of the outline along the direction it takes, the rotation room,
+//!   following the newest local path (or the planner's candidate, checked again on the
+//!   newest points), the arrival and the limits. No allocation, no lock, no I/O; its work
+//!   is a few passes over at most [`OBSTACLE_CAPACITY`] + [`PLAN_POINTS`] points.
+//!
+//! In the process ([`Navigator::detach_planner`]) the planner runs on its own thread at
+//! normal priority and the two exchange through wait-free triple buffers: the cycle never
+//! waits. With no plan yet for the target, or none newer than [`PLAN_MAX_AGE`], the base
+//! turns in place towards the target when it has the room, else holds, and
+//! [`NavCommand::plan`] says which ([`PlanState`], published in the base state). In
+//! lockstep, replay and the tests the planner runs inline, every planning period of the
+//! cycle's clock: deterministic.
 //!
 //! # Obstacles
 //!
@@ -81,6 +95,7 @@ mod avoidance;
 mod candidates;
 mod drive;
 mod grid;
+mod plan;
 mod search;
 mod wavefront;
 
@@ -89,12 +104,17 @@ mod test_world;
 #[cfg(test)]
 mod tests;
 
+pub use plan::{
+    PLAN_MAX_AGE, PLAN_POINTS, PlanInput, PlanOutput, Planner, PlannerSummary, PlannerTask,
+};
+
 use candidates::Choice;
 use grid::LocalMap;
 use rt_core::config::{BaseGeometry, NavigationParams, SafetyLimits};
 use rt_core::odometry::{Pose2, wrap_angle};
+use rt_core::requests::PlanState;
 use rt_core::sensing::{OBSTACLE_CAPACITY, ObstacleSet};
-use search::{LocalSearch, SEARCH_BUDGET};
+use search::LocalSearch;
 use std::f64::consts::TAU;
 use wavefront::Wavefront;
 
@@ -113,12 +133,8 @@ pub const GRID_CELLS: usize = 128;
 /// Size of a grid cell (m).
 pub const GRID_CELL: f64 = 0.05;
 
-/// Cells the wavefront settles per step of [`BUDGET_PERIOD`] (fewer at shorter periods):
-/// bounds the planner's share of one cycle.
-pub const PLAN_BUDGET: usize = 1024;
-
-/// The period the per-step budgets are given for (s): at 1 kHz a step does a fifth.
-pub const BUDGET_PERIOD: f64 = 0.005;
+/// A turn in place while no plan has come stops within this heading error (rad).
+const AWAIT_ALIGNED: f64 = 0.1;
 
 /// Hard margin around the outline, as a fraction of `proximity_stop`: the distance to
 /// obstacles that a candidate motion and a turn in place keep.
@@ -188,7 +204,7 @@ pub enum NavState {
 }
 
 /// The output of one navigation step.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct NavCommand {
     /// Forward speed of O_B (m/s).
     pub v: f64,
@@ -196,12 +212,15 @@ pub struct NavCommand {
     pub omega: f64,
     /// The navigation state after this step.
     pub state: NavState,
+    /// What the step followed: the planner's plan, or with none, a turn or a hold.
+    pub plan: PlanState,
 }
 
-/// The navigation of OLMRA: a VFH+-style planner for the rectangular base, guided by a
-/// navigation function.
+/// The working state of the navigation, the same for its two halves: the [`Planner`]
+/// (histogram grid, navigation function, local search, candidate motions) and the tracker
+/// inside the cycle (working set, sweeps, path following, arrival), each its own instance.
 #[derive(Debug, Clone)]
-pub struct Navigator {
+pub(super) struct NavCore {
     position_tolerance: f64,
     heading_tolerance: f64,
     v_max: f64,
@@ -249,9 +268,15 @@ pub struct Navigator {
     stalled: f64,
     v: f64,
     omega: f64,
+    /// Target epoch: the tracker's, counted at each reset; the planner's, the input's.
+    epoch: u32,
+    /// The tracker: the plan round whose path it follows.
+    adopted: u64,
+    /// The tracker: what it followed at the last step.
+    following: PlanState,
 }
 
-impl Navigator {
+impl NavCore {
     /// A navigator at rest, with the knowledge base's parameters (already validated, SI).
     /// Allocates its grids (a few hundred kB); [`step`](Self::step) never allocates.
     pub fn new(params: &NavigationParams, geometry: &BaseGeometry, safety: &SafetyLimits) -> Self {
@@ -337,6 +362,9 @@ impl Navigator {
             stalled: 0.0,
             v: 0.0,
             omega: 0.0,
+            epoch: 0,
+            adopted: 0,
+            following: PlanState::None,
         }
     }
 
@@ -351,6 +379,8 @@ impl Navigator {
         self.previous = None;
         self.turn_sign = 0.0;
         self.stalled = 0.0;
+        self.epoch = self.epoch.wrapping_add(1);
+        self.following = PlanState::None;
     }
 
     /// Sets the velocity the acceleration limits start from (m/s, rad/s): the base's
@@ -360,25 +390,16 @@ impl Navigator {
         self.omega = if omega.is_finite() { omega } else { 0.0 };
     }
 
-    /// The state after the last step.
-    pub fn state(&self) -> NavState {
-        self.state
-    }
-
-    /// The hard margin (m) kept between the outline and obstacles by candidate motions and
-    /// turns in place.
-    pub fn margin(&self) -> f64 {
-        self.margin
-    }
-
-    /// One cycle: the command towards `target` (in R_A) from `pose`, avoiding `obstacles`
-    /// (in R_B at `pose`), `dt` (s) after the previous step. A `dt` that is not positive and
+    /// One cycle of the tracker: the command towards `target` (in R_A) from `pose`,
+    /// avoiding `obstacles` (in R_B at `pose`) and the points the planner remembers, along
+    /// the newest `plan`, `dt` (s) after the previous step. A `dt` that is not positive and
     /// finite repeats the last command; a pose or target that is not finite stops the base.
-    pub fn step(
+    pub(super) fn track(
         &mut self,
         pose: Pose2,
         target: Pose2,
         obstacles: &ObstacleSet,
+        plan: &PlanOutput,
         dt: f64,
     ) -> NavCommand {
         if !(dt.is_finite() && dt > 0.0) {
@@ -387,6 +408,7 @@ impl Navigator {
         let finite = |p: Pose2| p.x.is_finite() && p.y.is_finite() && p.theta.is_finite();
         if !(finite(pose) && finite(target)) {
             self.state = NavState::Blocked;
+            self.following = PlanState::Holding;
             return self.output(0.0, 0.0, dt);
         }
         if self.target != Some(target) {
@@ -394,26 +416,28 @@ impl Navigator {
             self.target = Some(target);
         }
         self.clock += dt;
-        self.map.now_ms = (self.clock * 1e3) as u64 as u32;
-        self.map.step = self.map.step.wrapping_add(1);
-        self.map
-            .insert(pose, obstacles, self.corner + self.clearance);
         if self.state == NavState::Reached {
             return self.output(0.0, 0.0, dt);
         }
-        self.collect_near(pose, obstacles);
-        // The planners' work per step follows the period: the same work per second.
-        let share = (dt / BUDGET_PERIOD).clamp(0.2, 1.0);
-        let plan_budget = ((PLAN_BUDGET as f64 * share) as usize).max(1);
-        let search_budget = ((SEARCH_BUDGET as f64 * share) as usize).max(1);
-        self.plan.advance(pose, target, &self.map, plan_budget);
-        self.advance_search(pose, target, search_budget);
+        let fresh = plan.epoch == self.epoch
+            && plan.target == Some(target)
+            && self.clock - plan.clock <= PLAN_MAX_AGE;
+        if fresh && plan.seq != self.adopted {
+            self.adopted = plan.seq;
+            self.search.adopt(&plan.path[..plan.path_len]);
+        }
+        self.collect_near_tracked(pose, obstacles, if fresh { Some(plan) } else { None });
 
         let (c, s) = (pose.theta.cos(), pose.theta.sin());
         let (dx, dy) = (target.x - pose.x, target.y - pose.y);
         let (tx, ty) = (c * dx + s * dy, -s * dx + c * dy);
         let distance = dx.hypot(dy);
         let heading_error = wrap_angle(target.theta - pose.theta);
+        self.following = if fresh {
+            PlanState::Following
+        } else {
+            PlanState::Holding
+        };
         if self.target_occupied(tx, ty, heading_error) {
             return self.hold(dt);
         }
@@ -430,11 +454,31 @@ impl Navigator {
             self.turn(heading_error, room, dt)
         } else if distance < REVERSE_RADIUS && tx < 0.0 {
             self.reverse(tx, ty, distance, room, dt)
-        } else if self.plan.unreachable(pose, target) {
+        } else if !fresh {
+            self.await_plan(ty.atan2(tx), room, dt)
+        } else if plan.unreachable {
             self.hold(dt)
         } else {
-            self.drive(pose, target, (tx, ty), room, dt)
+            self.drive(pose, (tx, ty), room, plan, dt)
         }
+    }
+
+    /// No plan yet (or none newer than [`PLAN_MAX_AGE`]): turn in place towards the target
+    /// when the rotation room allows it, else hold; the plan state says which.
+    fn await_plan(&mut self, phi_target: f64, room: (f64, f64), dt: f64) -> NavCommand {
+        let turnable = (phi_target >= 0.0 && room.0 >= phi_target)
+            || (phi_target < 0.0 && room.1 >= -phi_target);
+        if turnable && phi_target.abs() > AWAIT_ALIGNED {
+            self.following = PlanState::Turning;
+            self.stalled = 0.0;
+            self.state = NavState::Driving;
+            let omega = self.turn_in_place(phi_target, room);
+            return self.output(0.0, omega, dt);
+        }
+        self.following = PlanState::Holding;
+        self.state = NavState::Driving;
+        self.turn_sign = 0.0;
+        self.output(0.0, 0.0, dt)
     }
 
     /// The last command, with the current state.
@@ -443,6 +487,7 @@ impl Navigator {
             v: self.v,
             omega: self.omega,
             state: self.state,
+            plan: self.following,
         }
     }
 
@@ -467,5 +512,185 @@ impl Navigator {
         };
         self.turn_sign = 0.0;
         self.output(0.0, 0.0, dt)
+    }
+}
+
+/// How the tracker gets its plans.
+enum PlanLink {
+    /// The planner runs in the step, every `period` of the cycle's clock (deterministic:
+    /// lockstep, replay, the tests).
+    Inline {
+        planner: Box<Planner>,
+        input: Box<PlanInput>,
+        output: Box<PlanOutput>,
+        /// Cycle time since the last round (s), and the epoch of that round.
+        since: f64,
+        planned_epoch: Option<u32>,
+    },
+    /// The planner runs on its own thread ([`PlannerTask`]): the step publishes its input
+    /// and reads the newest plan, both wait-free.
+    Thread {
+        input: triple_buffer::Input<PlanInput>,
+        output: triple_buffer::Output<PlanOutput>,
+    },
+}
+
+/// The navigation of OLMRA: a VFH+-style planner for the rectangular base, guided by a
+/// navigation function, in two halves. The tracker runs in the cycle ([`step`](Self::step):
+/// bounded, no allocation); the [`Planner`] runs beside it, inline or on its own thread
+/// ([`detach_planner`](Self::detach_planner)).
+pub struct Navigator {
+    tracker: NavCore,
+    link: PlanLink,
+    period: f64,
+}
+
+impl std::fmt::Debug for Navigator {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let link = match self.link {
+            PlanLink::Inline { .. } => "inline",
+            PlanLink::Thread { .. } => "thread",
+        };
+        f.debug_struct("Navigator")
+            .field("state", &self.tracker.state)
+            .field("plan", &self.tracker.following)
+            .field("link", &link)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Navigator {
+    /// A navigator at rest, with the knowledge base's parameters (already validated, SI),
+    /// its planner inline. Allocates its grids (a few MB); [`step`](Self::step) never
+    /// allocates.
+    pub fn new(params: &NavigationParams, geometry: &BaseGeometry, safety: &SafetyLimits) -> Self {
+        let core = NavCore::new(params, geometry, safety);
+        let period = params.plan_period;
+        Self {
+            tracker: core.clone(),
+            link: PlanLink::Inline {
+                planner: Box::new(Planner::new(core, period)),
+                input: Box::default(),
+                output: Box::default(),
+                since: 0.0,
+                planned_epoch: None,
+            },
+            period,
+        }
+    }
+
+    /// Moves the planner out, to run on a thread of its own ([`PlannerTask::run`]); from
+    /// now on the step only publishes its input and reads the newest plan. `None` when it
+    /// was already moved out. Allocates the triple buffers.
+    pub fn detach_planner(&mut self) -> Option<PlannerTask> {
+        let PlanLink::Inline {
+            planner,
+            input,
+            output,
+            ..
+        } = &self.link
+        else {
+            return None;
+        };
+        let (input_writer, input_reader) = triple_buffer::triple_buffer(input.as_ref());
+        let (output_writer, output_reader) = triple_buffer::triple_buffer(output.as_ref());
+        let planner = planner.clone();
+        self.link = PlanLink::Thread {
+            input: input_writer,
+            output: output_reader,
+        };
+        Some(PlannerTask::new(
+            planner,
+            input_reader,
+            output_writer,
+            self.period,
+        ))
+    }
+
+    /// Forgets the current target (state, plan, hysteresis, timers) so the next step starts
+    /// a new one; the obstacles are kept. The last command stays the reference of the
+    /// acceleration limits. A new target passed to [`step`](Self::step) resets by itself.
+    pub fn reset(&mut self) {
+        self.tracker.reset();
+    }
+
+    /// Sets the velocity the acceleration limits start from (m/s, rad/s): the base's
+    /// velocity when navigation takes over from another mode or after a stop.
+    pub fn sync_velocity(&mut self, v: f64, omega: f64) {
+        self.tracker.sync_velocity(v, omega);
+    }
+
+    /// The state after the last step.
+    pub fn state(&self) -> NavState {
+        self.tracker.state
+    }
+
+    /// What the last step followed.
+    pub fn plan_state(&self) -> PlanState {
+        self.tracker.following
+    }
+
+    /// The hard margin (m) kept between the outline and obstacles by candidate motions and
+    /// turns in place.
+    pub fn margin(&self) -> f64 {
+        self.tracker.margin
+    }
+
+    /// One cycle: the command towards `target` (in R_A) from `pose`, avoiding `obstacles`
+    /// (in R_B at `pose`), `dt` (s) after the previous step. A `dt` that is not positive and
+    /// finite repeats the last command; a pose or target that is not finite stops the base.
+    /// The planner gets this step's input (inline: it plans now when a period has passed);
+    /// the tracker follows the newest plan.
+    pub fn step(
+        &mut self,
+        pose: Pose2,
+        target: Pose2,
+        obstacles: &ObstacleSet,
+        dt: f64,
+    ) -> NavCommand {
+        let t = &mut self.tracker;
+        if dt.is_finite() && dt > 0.0 && t.target != Some(target) {
+            t.reset();
+            t.target = Some(target);
+        }
+        let fill = |input: &mut PlanInput, t: &NavCore| {
+            input.epoch = t.epoch;
+            input.clock = t.clock + dt;
+            input.pose = pose;
+            input.target = (t.state != NavState::Reached).then_some(target);
+            input.obstacles.clone_from(obstacles);
+            input.v = t.v;
+            input.omega = t.omega;
+            input.previous = t.previous;
+        };
+        let valid = dt.is_finite() && dt > 0.0;
+        match &mut self.link {
+            PlanLink::Inline {
+                planner,
+                input,
+                output,
+                since,
+                planned_epoch,
+            } => {
+                if valid {
+                    *since += dt;
+                    let due = *planned_epoch != Some(t.epoch) || *since >= self.period - 1e-9;
+                    if due && t.state != NavState::Reached {
+                        fill(input, t);
+                        planner.plan(input, output);
+                        *since = 0.0;
+                        *planned_epoch = Some(t.epoch);
+                    }
+                }
+                t.track(pose, target, obstacles, output, dt)
+            }
+            PlanLink::Thread { input, output } => {
+                if valid {
+                    fill(input.input_buffer_mut(), t);
+                    input.publish();
+                }
+                t.track(pose, target, obstacles, output.read(), dt)
+            }
+        }
     }
 }

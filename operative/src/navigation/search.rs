@@ -3,7 +3,7 @@
 
 use super::wavefront::Wavefront;
 use super::{
-    FOLLOW_AHEAD, FOLLOW_DEVIATION, Navigator, SEARCH_ARRIVAL, W_CLEARANCE, W_CURVE, W_TURN, filled,
+    FOLLOW_AHEAD, FOLLOW_DEVIATION, NavCore, SEARCH_ARRIVAL, W_CLEARANCE, W_CURVE, W_TURN, filled,
 };
 use heapless::Vec as FixedVec;
 use rt_core::odometry::{Pose2, wrap_angle};
@@ -14,10 +14,8 @@ const SEARCH_STEP: f64 = 0.2;
 const SEARCH_CURVATURES: [f64; 5] = [-2.0, -1.0, 0.0, 1.0, 2.0];
 /// Turn in place of one search move (rad), checked every third of it.
 const SEARCH_TURN: f64 = PI / 6.0;
-/// Nodes of one local search, and nodes expanded per step of
-/// [`BUDGET_PERIOD`](super::BUDGET_PERIOD) (bounds the work of a step).
+/// Nodes of one local search.
 const SEARCH_NODES: usize = 8192;
-pub(super) const SEARCH_BUDGET: usize = 48;
 /// The search ends this far down the navigation function (m of path), or at the target.
 const SEARCH_HORIZON: f64 = 3.5;
 /// The search also ends this far from its start (m), on a way down the navigation function.
@@ -31,7 +29,7 @@ const SEARCH_CELL: f64 = 0.1;
 const SEARCH_HEADINGS: usize = 16;
 const SEARCH_SIDE: usize = 64;
 /// Poses of a local path, at most.
-const LOCAL_PATH: usize = 96;
+pub(super) const LOCAL_PATH: usize = 96;
 
 /// A node of the local search: a pose (R_A), its cost from the start, its cost plus the
 /// navigation function, and its parent.
@@ -49,7 +47,7 @@ struct Node {
 /// short arcs and turns in place as moves, the whole outline checked on the distance field
 /// at each move, and the navigation function as its heuristic. It finds the way that a
 /// long outline needs, such as lining up before a narrow passage, which the navigation
-/// function (for a disc) cannot. Runs [`SEARCH_BUDGET`] expansions per step.
+/// function (for a disc) cannot. Runs a budget of expansions per planning round.
 #[derive(Debug, Clone)]
 pub(super) struct LocalSearch {
     nodes: Box<[Node]>,
@@ -97,6 +95,24 @@ impl LocalSearch {
             corridor: filled(false, SEARCH_SIDE * SEARCH_SIDE),
             start: [0.0, 0.0],
         }
+    }
+
+    /// Takes `path` (a planner's) as the path to follow, from its start.
+    pub(super) fn adopt(&mut self, path: &[Pose2]) {
+        let n = path.len().min(self.path.len());
+        self.path[..n].copy_from_slice(&path[..n]);
+        self.path_len = if n >= 2 { n } else { 0 };
+        self.follow = 0;
+    }
+
+    /// The last path found (R_A).
+    pub(super) fn path(&self) -> &[Pose2] {
+        &self.path[..self.path_len]
+    }
+
+    /// Whether a search is under way.
+    pub(super) fn active(&self) -> bool {
+        self.active
     }
 
     /// Marks the window's cells within two cells of the current path.
@@ -242,9 +258,9 @@ impl LocalSearch {
     }
 }
 
-impl Navigator {
+impl NavCore {
     /// One step of the local search: starts one from `pose` when none is under way (and a
-    /// navigation function is ready), else expands [`SEARCH_BUDGET`] nodes.
+    /// navigation function is ready), else expands `budget` nodes.
     pub(super) fn advance_search(&mut self, pose: Pose2, target: Pose2, budget: usize) {
         if !self.plan.ready_valid {
             return;

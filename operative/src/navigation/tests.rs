@@ -5,10 +5,14 @@
 use super::test_world::{
     DT, Summary, World, assert_limits, assert_reached, cbox, kb, navigator, pose, run, run_in, wall,
 };
-use super::{NavCommand, NavState};
+use super::{NavState, PLAN_MAX_AGE};
 use rt_core::odometry::Pose2;
+use rt_core::requests::PlanState;
 use rt_core::sensing::{OBSTACLE_CAPACITY, ObstacleSet};
 use std::f64::consts::TAU;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
 
 #[test]
 fn open_floor_reaches_target() {
@@ -195,7 +199,7 @@ fn rotation_room_matches_a_brute_force_sweep() {
         kb.base.outline_front,
         kb.base.outline_rear,
         kb.base.outline_half_width,
-        nav.margin,
+        nav.margin(),
     );
     let inside = |x: f64, y: f64| x >= -r - m && x <= f + m && y.abs() <= w + m;
     for _ in 0..300 {
@@ -203,9 +207,9 @@ fn rotation_room_matches_a_brute_force_sweep() {
         if inside(x, y) {
             continue;
         }
-        nav.near[0] = [x, y];
-        nav.near_len = 1;
-        let (ccw, cw) = nav.rotation_room();
+        nav.tracker.near[0] = [x, y];
+        nav.tracker.near_len = 1;
+        let (ccw, cw) = nav.tracker.rotation_room();
         // Brute force: the first angle, in 0.1 mrad steps, at which the point enters.
         let first = |sign: f64| {
             (1..=62_832)
@@ -269,8 +273,8 @@ fn inputs_that_are_not_finite_stop_the_base() {
     let mut nav = navigator(&kb);
     let set = ObstacleSet::new();
     let target = pose(3.0, 0.0, 0.0);
-    let mut cmd = NavCommand::default();
-    for _ in 0..200 {
+    let mut cmd = nav.step(pose(0.0, 0.0, 0.0), target, &set, DT);
+    for _ in 1..200 {
         cmd = nav.step(pose(0.0, 0.0, 0.0), target, &set, DT);
     }
     assert!(cmd.v > 0.2, "{cmd:?}");
@@ -312,4 +316,100 @@ fn a_new_target_restarts_and_sync_sets_the_reference() {
         (cmd.v - 0.4).abs() <= kb.navigation.a_max * DT * (1.0 + 1e-9),
         "{cmd:?}"
     );
+}
+
+/// Integrates a unicycle over one step.
+fn drive_unicycle(p: Pose2, v: f64, omega: f64) -> Pose2 {
+    let mid = p.theta + 0.5 * omega * DT;
+    Pose2 {
+        x: p.x + v * DT * mid.cos(),
+        y: p.y + v * DT * mid.sin(),
+        theta: rt_core::odometry::wrap_angle(p.theta + omega * DT),
+    }
+}
+
+#[test]
+fn without_a_plan_the_base_turns_towards_the_target_then_holds() {
+    let kb = kb();
+    let mut nav = navigator(&kb);
+    // The planner is moved out and never run: no plan will come.
+    let task = nav
+        .detach_planner()
+        .expect("the planner is inline at first");
+    drop(task);
+    assert!(nav.detach_planner().is_none(), "moved out once only");
+    let set = ObstacleSet::new();
+    let target = pose(-2.0, 1.0, 0.0); // behind, to the left
+    let mut p = pose(0.0, 0.0, 0.0);
+    let (mut turned, mut held) = (0, 0);
+    for _ in 0..2000 {
+        let cmd = nav.step(p, target, &set, DT);
+        assert_eq!(cmd.v, 0.0, "no plan: no forward motion ({cmd:?})");
+        match cmd.plan {
+            PlanState::Turning => {
+                assert!(cmd.omega >= 0.0, "the short way to the left: {cmd:?}");
+                turned += 1;
+            }
+            PlanState::Holding => held += 1,
+            other => panic!("{other:?} without a plan"),
+        }
+        p = drive_unicycle(p, cmd.v, cmd.omega);
+    }
+    let bearing = (target.y - p.y).atan2(target.x - p.x);
+    assert!(turned > 100 && held > 100, "turned {turned}, held {held}");
+    assert!(
+        rt_core::odometry::wrap_angle(bearing - p.theta).abs() < 0.15,
+        "faces the target: heading {:.3} vs bearing {bearing:.3}",
+        p.theta
+    );
+    let last = nav.step(p, target, &set, DT);
+    assert_eq!(
+        (last.v, last.omega, last.plan),
+        (0.0, 0.0, PlanState::Holding)
+    );
+}
+
+#[test]
+fn the_planner_thread_plans_and_a_stale_plan_is_not_followed() {
+    let kb = kb();
+    let mut nav = navigator(&kb);
+    let task = nav
+        .detach_planner()
+        .expect("the planner is inline at first");
+    let stop = Arc::new(AtomicBool::new(false));
+    let planner = {
+        let stop = Arc::clone(&stop);
+        std::thread::spawn(move || task.run(&stop))
+    };
+    let set = ObstacleSet::new();
+    let target = pose(5.0, 0.0, 0.0);
+    let mut p = pose(0.0, 0.0, 0.0);
+    let mut following = 0;
+    // 1 s at the loop's pace: the plans come from the thread.
+    for _ in 0..200 {
+        let cmd = nav.step(p, target, &set, DT);
+        if cmd.plan == PlanState::Following {
+            following += 1;
+        }
+        p = drive_unicycle(p, cmd.v, cmd.omega);
+        std::thread::sleep(Duration::from_secs_f64(DT));
+    }
+    stop.store(true, Ordering::Release);
+    let summary = planner.join().unwrap();
+    assert!(summary.rounds >= 5, "{summary:?}");
+    assert!(
+        following > 100,
+        "followed plans in {following} of 200 steps"
+    );
+    assert!(p.x > 0.05, "the base drove: {p:?}");
+    // The planner has stopped: after PLAN_MAX_AGE the plan is not followed; the base stops
+    // within the acceleration limit.
+    let mut last = nav.step(p, target, &set, DT);
+    let steps = ((PLAN_MAX_AGE + 2.0) / DT) as usize;
+    for _ in 0..steps {
+        last = nav.step(p, target, &set, DT);
+        p = drive_unicycle(p, last.v, last.omega);
+    }
+    assert_eq!(last.plan, PlanState::Holding, "{last:?}");
+    assert_eq!((last.v, last.omega), (0.0, 0.0));
 }

@@ -44,7 +44,7 @@ enum Phase {
     Backward,
     /// Seeding the wavefront at the target (or the border towards it).
     Seed,
-    /// Dijkstra expansion, [`PLAN_BUDGET`](super::PLAN_BUDGET) cells per step.
+    /// Dijkstra expansion, a budget of cells per call.
     Expand,
 }
 
@@ -145,6 +145,15 @@ impl Wavefront {
                     self.record_path(pose);
                 }
             }
+        }
+    }
+
+    /// A whole round at once, from `pose`, `target` and the grid: the planner's.
+    pub(super) fn round(&mut self, pose: Pose2, target: Pose2, map: &LocalMap) {
+        self.phase = Phase::Idle;
+        self.advance(pose, target, map, 0);
+        while self.phase != Phase::Idle {
+            self.advance(pose, target, map, usize::MAX);
         }
     }
 

@@ -95,6 +95,21 @@ codes! {
 }
 
 codes! {
+    /// What the base's navigation follows (`plan_state` of the base state): OLMRA's cycle
+    /// tracks the plans of a planning thread and never waits for one.
+    PlanState, "plan state" {
+        /// Not navigating.
+        None = 0 => "none",
+        /// Following the newest plan.
+        Following = 1 => "following plan",
+        /// No plan yet: turning in place towards the target.
+        Turning = 2 => "no plan: turning",
+        /// No plan yet (or none fresh): holding still.
+        Holding = 3 => "no plan: holding",
+    }
+}
+
+codes! {
     /// Kinds of a [`BaseCommand`](crate::frames::BaseCommand).
     BaseCmdKind, "base command kind" {
         /// Nothing (ignored).

@@ -20,7 +20,7 @@ pub mod link;
 pub mod tracker;
 
 pub use codes::{
-    ArmCmdKind, BaseCmdKind, Detail, FrameRef, Mode, Outcome, RequestKind, UnknownCode,
+    ArmCmdKind, BaseCmdKind, Detail, FrameRef, Mode, Outcome, PlanState, RequestKind, UnknownCode,
 };
 pub use lease::{Lease, LeasedCommand, TARGET_RENEW_NS};
 pub use link::{
