@@ -243,6 +243,7 @@ pub fn measure(virtual_s: f64, runs: usize) -> Result<Vec<Case>, String> {
             target: Some(target),
             target_at_ns: 0,
             request_id: 1,
+            pace: Default::default(),
         };
         let (wall, out) = best_of(runs, || replay_controller(&kb, world.start, replay, &trace));
         let out = out.map_err(|e| e.to_string())?;

@@ -65,12 +65,16 @@ enum Command {
         /// Target: base `x_m,y_m,theta_deg`; arm `q1,..,q6` in degrees, `open` or `close`.
         #[arg(long, allow_hyphen_values = true)]
         target: Option<String>,
-        /// When the target is given (ms after the trace's start).
-        #[arg(long, default_value_t = 100)]
-        target_at_ms: u64,
+        /// When the target is given (ms after the trace's start; fractions allowed).
+        #[arg(long, default_value_t = 100.0)]
+        target_at_ms: f64,
         /// Request id of the target command.
         #[arg(long, default_value_t = 1)]
         request_id: u64,
+        /// When the layer steps: every period from the trace's start (a lockstep trace),
+        /// or at the cycles the trace shows it sending in (a live process's trace).
+        #[arg(long, value_enum, default_value = "period")]
+        pace: replay::Pace,
         /// Knowledge-base file (default: the embedded one).
         #[arg(long)]
         config: Option<PathBuf>,
@@ -109,6 +113,7 @@ pub fn main_with_args(args: Vec<OsString>) -> Result<()> {
             target,
             target_at_ms,
             request_id,
+            pace,
             config,
             world,
         } => {
@@ -121,8 +126,13 @@ pub fn main_with_args(args: Vec<OsString>) -> Result<()> {
             let opts = ControllerReplay {
                 role,
                 target,
-                target_at_ns: target_at_ms * 1_000_000,
+                target_at_ns: if target_at_ms.is_finite() && target_at_ms >= 0.0 {
+                    (target_at_ms * 1e6).round() as u64
+                } else {
+                    anyhow::bail!("--target-at-ms {target_at_ms}: not a time after the start")
+                },
                 request_id,
+                pace,
             };
             let sent = replay::replay_controller(&kb, world.start, opts, &records)?;
             write_trace(&out, &sent)?;

@@ -116,6 +116,20 @@ impl Target {
     }
 }
 
+/// When the replayed layer steps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum Pace {
+    /// Every loop period from the trace's start (a lockstep trace: its cycles are on
+    /// that grid).
+    #[default]
+    Period,
+    /// At the cycles the trace shows the layer sending in (see [`recorded_cycles`]),
+    /// the last of them being its shutdown: a trace recorded by a live process (whose
+    /// cycles are on the wall clock) that sends every cycle and stopped cleanly is
+    /// replayed cycle for cycle.
+    Recorded,
+}
+
 /// Options of [`replay_controller`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ControllerReplay {
@@ -127,6 +141,28 @@ pub struct ControllerReplay {
     pub target_at_ns: u64,
     /// Request id of the target command.
     pub request_id: u64,
+    /// When the layer steps.
+    pub pace: Pace,
+}
+
+/// The virtual times (ns after the trace's start) at which a layer of `role` stepped in
+/// the trace, per [`Pace::Recorded`]: a layer sends each of its commands once a cycle, so
+/// a cycle begins where one of them comes again; its time is its first command's.
+pub fn recorded_cycles(role: Role, records: &[TraceRecord]) -> Vec<u64> {
+    let times = virtual_times(records);
+    let mut cycles: Vec<u64> = Vec::new();
+    let mut seen: Vec<u32> = Vec::new();
+    for (r, &t_us) in records.iter().zip(&times) {
+        if !is_one_of(&r.frame, outputs(role)) {
+            continue;
+        }
+        if cycles.is_empty() || seen.contains(&r.frame.id) {
+            cycles.push(t_us * 1000);
+            seen.clear();
+        }
+        seen.push(r.frame.id);
+    }
+    cycles
 }
 
 /// Direction (b): an operative layer driven by the trace's card → PC frames of its role.
@@ -159,6 +195,7 @@ pub fn replay_controller(
                 _ => None,
             };
             let layer = Olmra::new(kb, start);
+            every_cycle(&layer, &replay)?;
             Ok(drive_layer(layer, cmd, &replay, records, &times, end_ns))
         }
         Role::Arm => {
@@ -173,8 +210,17 @@ pub fn replay_controller(
                 _ => None,
             };
             let layer = Olara::new(kb);
+            every_cycle(&layer, &replay)?;
             Ok(drive_layer(layer, cmd, &replay, records, &times, end_ns))
         }
+    }
+}
+
+/// [`Pace::Recorded`] sees a cycle only where the layer sends.
+fn every_cycle(layer: &impl OperativeLayer, replay: &ControllerReplay) -> Result<(), ReplayError> {
+    match (replay.pace, layer.divider()) {
+        (Pace::Recorded, d) if d > 1 => Err(ReplayError::NotEveryCycle(d)),
+        _ => Ok(()),
     }
 }
 
@@ -200,13 +246,23 @@ fn drive_layer<L: OperativeLayer>(
     let iface = iface_of(records);
     let (inputs, outputs) = (inputs(replay.role), outputs(replay.role));
     let period = layer.period_ns();
+    let recorded = match replay.pace {
+        Pace::Period => None,
+        Pace::Recorded => Some(recorded_cycles(replay.role, records)),
+    };
+    let mut cycle = 0;
     let mut io = L::MemoryIo::default();
     let mut bus = QueueBus::default();
     let mut lease: Option<Lease<L::Command>> = None;
     let mut out = Vec::new();
     let mut next = 0;
     let mut seq = 0;
-    let mut t = 0u64;
+    // Recorded: every cycle but the last, which is the layer's shutdown.
+    let (mut t, end_ns) = match &recorded {
+        None => (0, end_ns),
+        Some(c) if c.len() >= 2 => (c[0], c[c.len() - 2]),
+        Some(_) => (u64::MAX, 0),
+    };
     while t <= end_ns {
         // Feed what the layer would have received by its step at t (see the module docs).
         let t_us = t / 1000;
@@ -239,7 +295,19 @@ fn drive_layer<L: OperativeLayer>(
         for f in bus.sent.drain(..) {
             out.extend(out_record(start_us, t, &iface, f));
         }
-        t += period;
+        t = match &recorded {
+            None => t + period,
+            Some(c) => {
+                cycle += 1;
+                c.get(cycle).copied().unwrap_or(u64::MAX)
+            }
+        };
+    }
+    if let Some(&last) = recorded.as_ref().and_then(|c| c.last()) {
+        layer.shutdown(&mut bus);
+        for f in bus.sent.drain(..) {
+            out.extend(out_record(start_us, last, &iface, f));
+        }
     }
     out
 }

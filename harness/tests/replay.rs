@@ -102,6 +102,7 @@ fn base_controller_replay_reproduces_its_commands() {
         target: Some(Target::Base(BASE_TARGET)),
         target_at_ns: TARGET_AT,
         request_id: 1,
+        pace: Default::default(),
     };
     let run = || {
         replay::to_text(&replay_controller(&kb, World::open_floor().start, opts, trace).unwrap())
@@ -123,6 +124,7 @@ fn arm_controller_replay_reproduces_its_commands() {
         target: Some(Target::Arm(ARM_TARGET)),
         target_at_ns: TARGET_AT,
         request_id: 1,
+        pace: Default::default(),
     };
     let run = || replay::to_text(&replay_controller(&kb, Pose2::default(), opts, trace).unwrap());
     let (a, b) = (run(), run());

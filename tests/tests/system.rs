@@ -687,3 +687,131 @@ fn a_recorded_trace_replays_byte_identically_in_both_directions() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The (id, data) of the frames of `ids` in a candump log, in order.
+fn commands_in(path: &std::path::Path, ids: &[u32]) -> Vec<(u32, Vec<u8>)> {
+    rt_core::can::trace::read_trace(path)
+        .unwrap()
+        .into_iter()
+        .filter(|r| ids.contains(&r.frame.id))
+        .map(|r| (r.frame.id, r.frame.payload().to_vec()))
+        .collect()
+}
+
+/// A live OLARA's trace, replayed into a fresh OLARA at the recorded cycles with the
+/// target given at the cycle that took it, gives back every PC → card command of the
+/// recording, line by line. (A live OLMRA's trace cannot: the laser is not on the CAN bus
+/// and its planner thread plans on the wall clock; its replay is checked in lockstep.)
+#[test]
+fn a_live_arm_trace_replays_cycle_for_cycle_with_the_recorded_target() {
+    let _g = serial();
+    let dir = std::env::temp_dir().join(format!("robuter-live-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let trace = dir.join("arm.log");
+    let robot = unique_robot("live");
+    let _plant = plant(&robot, "open_floor");
+    let mut arm = olara(&robot, &["--record", trace.to_str().unwrap()]);
+    let n = node("live");
+    let state_sub = services::subscriber::<ArmStateTopic>(&n, &robot).unwrap();
+    let cmd_pub = services::publisher::<ArmCommandTopic>(&n, &robot).unwrap();
+    wait_for::<ArmStateTopic>(&state_sub, Duration::from_secs(20), |s| {
+        s.header.seq >= 20 && s.flags & status::CARD_SILENT == 0
+    })
+    .expect("OLARA publishes");
+    let q_deg = [20.0f64, 70.0, 100.0, -10.0, 40.0, -30.0];
+    let request_id = 91;
+    let cmd = ArmCommand {
+        header: Header::new(agent::HARNESS, 1, now_ns()),
+        kind: ArmCmdKind::Target.code(),
+        q: q_deg.map(f64::to_radians),
+        request_id,
+        ..Default::default()
+    };
+    // CLOCK_REALTIME − CLOCK_MONOTONIC: the trace is stamped in the first, states in the
+    // second.
+    let offset_ns = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos() as i128
+        - i128::from(now_ns());
+    let (start, mut sent, mut renewals) = (Instant::now(), None::<Instant>, 0);
+    let (mut accepted_ns, mut reached) = (None, None::<Instant>);
+    while start.elapsed() < Duration::from_secs(30) {
+        if sent.is_none_or(|s| s.elapsed() > Duration::from_millis(50)) && reached.is_none() {
+            renewals += 1;
+            let mut c = cmd;
+            c.header.stamp_ns = now_ns();
+            c.header.seq = renewals;
+            services::publish(&cmd_pub, c).unwrap();
+            sent = Some(Instant::now());
+        }
+        while let Some(s) = state_sub.receive().unwrap() {
+            let s: ArmState = *s;
+            if s.request_id == request_id && accepted_ns.is_none() {
+                accepted_ns = Some(s.header.stamp_ns);
+            }
+            if s.request_id == request_id
+                && s.flags & status::TARGET_REACHED != 0
+                && reached.is_none()
+            {
+                reached = Some(Instant::now());
+            }
+        }
+        if reached.is_some_and(|r| r.elapsed() > Duration::from_millis(300)) {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    assert!(reached.is_some(), "the arm reached its target");
+    arm.signal(SIGINT);
+    assert_eq!(arm.wait_exit(Duration::from_secs(5)), Some(0));
+
+    let records = rt_core::can::trace::read_trace(&trace).unwrap();
+    let start_us = records.first().unwrap().t_us;
+    // The cycle that took the target, in the trace's clock, after its start.
+    let accepted_us = (i128::from(accepted_ns.unwrap()) + offset_ns) / 1000;
+    let at_ms = (accepted_us - i128::from(start_us)) as f64 / 1e3;
+    assert!(at_ms > 0.0, "the target came after the recording began");
+    let out = dir.join("replayed.log");
+    let q_text = q_deg.map(|q| q.to_string()).join(",");
+    let args = [
+        "harness",
+        "replay",
+        "--role",
+        "arm",
+        "--trace",
+        trace.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--target",
+        &q_text,
+        "--target-at-ms",
+        &format!("{at_ms:.3}"),
+        "--request-id",
+        &request_id.to_string(),
+        "--pace",
+        "recorded",
+    ];
+    let run = std::process::Command::new(ROBOT)
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let ids = &rt_core::can::replay::PC_TO_CARD[1..];
+    let recorded = commands_in(&trace, ids);
+    let replayed = commands_in(&out, ids);
+    assert!(recorded.len() > 500, "{} commands recorded", recorded.len());
+    let first_difference = recorded.iter().zip(&replayed).position(|(a, b)| a != b);
+    assert_eq!(
+        first_difference,
+        None,
+        "replayed commands differ from the recording at line {first_difference:?} of {}",
+        recorded.len()
+    );
+    assert_eq!(replayed.len(), recorded.len(), "as many commands replayed");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -36,6 +36,11 @@ pub enum ReplayError {
     /// The trace has no frame this replay direction takes.
     #[error("the trace has no {0} frames")]
     NothingToReplay(&'static str),
+    /// Replaying at the recorded cycles needs a layer that sends every cycle.
+    #[error(
+        "replaying at the recorded cycles needs a layer that sends every cycle; this one sends every {0} cycles at its rate"
+    )]
+    NotEveryCycle(u64),
 }
 
 /// The PC → card ids that drive [`replay_plant`].
