@@ -314,8 +314,13 @@ impl Plan {
         let pose = match o.role {
             Role::Base => {
                 let p = o.initial_pose;
+                let n = &self.kb.navigation;
+                let cpu = n
+                    .planner_cpu
+                    .map_or_else(|| "any CPU".to_owned(), |c| format!("CPU {c}"));
                 format!(
-                    ", initial pose ({:.3} m, {:.3} m, {:.1}°)",
+                    ", planner thread every {:.0} ms at normal priority on {cpu}, initial pose ({:.3} m, {:.3} m, {:.1}°)",
+                    n.plan_period * 1e3,
                     p.x,
                     p.y,
                     p.theta.to_degrees()
@@ -422,6 +427,8 @@ pub struct RunSummary {
     pub counters: crate::counters::CounterValues,
     /// What the recorder wrote, when recording.
     pub recording: Option<RecorderReport>,
+    /// What the layer's companion thread (OLMRA's planner) said it did.
+    pub companion: Option<String>,
 }
 
 impl fmt::Display for RunSummary {
@@ -440,6 +447,9 @@ impl fmt::Display for RunSummary {
         )?;
         if let Some(r) = &self.recording {
             write!(f, ", {} frames recorded, {} dropped", r.written, r.dropped)?;
+        }
+        if let Some(c) = &self.companion {
+            write!(f, "; {c}")?;
         }
         Ok(())
     }
@@ -570,12 +580,14 @@ fn execute_layer<L: FromKnowledgeBase>(
     }
     stop.store(true, Ordering::Release);
     let joined = handle.join().map_err(|_| RunError::Panicked)?;
-    if let Some(c) = companion {
-        match c.join() {
-            Ok(line) => tracing::info!("{line}"),
-            Err(_) => tracing::error!("the {} thread panicked", role.agent_name()),
-        }
-    }
+    let companion = match companion.map(|c| c.join()) {
+        Some(Ok(line)) => Some(line),
+        Some(Err(_)) => Some(format!(
+            "the {} companion thread panicked",
+            role.agent_name()
+        )),
+        None => None,
+    };
     status.publish();
     let recording = match recorder {
         Some(r) => Some(r.finish().map_err(|source| RunError::Record {
@@ -589,6 +601,7 @@ fn execute_layer<L: FromKnowledgeBase>(
         report,
         counters: counters.load(),
         recording,
+        companion,
     })
 }
 
