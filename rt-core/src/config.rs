@@ -326,20 +326,7 @@ impl KnowledgeBase {
 
     /// Parses and validates knowledge-base text; `file` names it in errors.
     pub fn parse(text: &str, file: &Path) -> Result<Self, ConfigError> {
-        let de = toml::Deserializer::parse(text).map_err(|e| ConfigError {
-            file: file.to_owned(),
-            key: String::new(),
-            reason: e.to_string().trim_end().to_owned(),
-        })?;
-        let raw: raw::File = serde_path_to_error::deserialize(de).map_err(|e| {
-            let key = e.path().to_string();
-            let inner = e.into_inner();
-            ConfigError {
-                file: file.to_owned(),
-                key: if key == "." { String::new() } else { key },
-                reason: inner.message().to_owned(),
-            }
-        })?;
+        let raw: raw::File = parse_toml(text, file)?;
         let mut v = Validator { file, first: None };
         let kb = raw.into_si(&mut v, file);
         match v.first {
@@ -364,6 +351,29 @@ impl KnowledgeBase {
         self.agents.olara.rate_hz = Some(arm_hz);
         self
     }
+}
+
+/// Deserializes TOML text into `T`; a syntax error, an unknown or missing key or a wrong
+/// type fails with the file, the dotted key and the reason (what every config file of the
+/// controller uses: the knowledge base, the gateway's site files).
+pub fn parse_toml<T: serde::de::DeserializeOwned>(
+    text: &str,
+    file: &Path,
+) -> Result<T, ConfigError> {
+    let de = toml::Deserializer::parse(text).map_err(|e| ConfigError {
+        file: file.to_owned(),
+        key: String::new(),
+        reason: e.to_string().trim_end().to_owned(),
+    })?;
+    serde_path_to_error::deserialize(de).map_err(|e| {
+        let key = e.path().to_string();
+        let inner = e.into_inner();
+        ConfigError {
+            file: file.to_owned(),
+            key: if key == "." { String::new() } else { key },
+            reason: inner.message().to_owned(),
+        }
+    })
 }
 
 /// Collects the first validation error (later checks still run but are not reported).

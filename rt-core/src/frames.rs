@@ -457,3 +457,72 @@ pub struct Report {
     /// Time from acceptance to the report (s).
     pub elapsed: f64,
 }
+
+/// States of the off-board link ([`LinkStatus::state`]).
+pub mod link_state {
+    /// No heartbeat from the peer yet since the gateway started.
+    pub const CONNECTING: u32 = 0;
+    /// Heartbeats arrive within `link.timeout_ms`.
+    pub const UP: u32 = 1;
+    /// No heartbeat for `link.timeout_ms`: commands are not forwarded, the robot was stopped.
+    pub const LOST: u32 = 2;
+}
+
+/// Counters of the frames a gateway dropped, by reason ([`LinkStatus::dropped`] indices).
+pub mod link_drop {
+    /// A command older than `safety.command_max_age_ms` in the receiver's clock.
+    pub const STALE: usize = 0;
+    /// A command stamped in the future by more than `safety.command_max_age_ms`.
+    pub const FUTURE: usize = 1;
+    /// A frame on a key the receiving site does not accept from its peer.
+    pub const DENIED: usize = 2;
+    /// An envelope that failed to decode (short, wrong magic, wrong size).
+    pub const MALFORMED: usize = 3;
+    /// A command before the first clock estimate (its age cannot be known).
+    pub const NO_CLOCK: usize = 4;
+    /// A command received while the link was lost, or before a new command after it.
+    pub const LINK_LOST: usize = 5;
+    /// Outbound frames of a rate-limited topic not sent (a newer one replaced them).
+    pub const RATE: usize = 6;
+    /// Outbound frames Zenoh refused to send.
+    pub const SEND: usize = 7;
+    /// Number of counters.
+    pub const COUNT: usize = 8;
+}
+
+/// The state of the off-board link as one gateway sees it: link up or lost, the clock
+/// offset and the one-way delay estimated from the heartbeats, and what it dropped.
+/// Published by each gateway into its own site about every heartbeat.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("RobuterLinkStatus")]
+pub struct LinkStatus {
+    /// Common header (`sender` is the gateway).
+    pub header: Header,
+    /// Link state (see [`link_state`]).
+    pub state: u32,
+    /// 1 on the on-board site, 2 on the off-board site.
+    pub site: u32,
+    /// Local `CLOCK_MONOTONIC` time (ns) the link was declared lost; 0 while up.
+    pub lost_since_ns: u64,
+    /// Estimated peer clock minus local clock (ns).
+    pub offset_ns: i64,
+    /// One-way delay over the last `link.window_ms`: median (ns).
+    pub delay_p50_ns: u64,
+    /// One-way delay over the last `link.window_ms`: 99th percentile (ns).
+    pub delay_p99_ns: u64,
+    /// Heartbeat round trips in the window.
+    pub samples: u32,
+    /// Reserved, 0.
+    pub _reserved: u32,
+    /// Heartbeats received since start.
+    pub heartbeats_rx: u64,
+    /// Frames delivered into this site since start.
+    pub frames_in: u64,
+    /// Frames sent to the peer since start.
+    pub frames_out: u64,
+    /// STOP commands the gateway published to the operative layers since start.
+    pub stops_sent: u64,
+    /// Frames dropped since start, by reason (indices in [`link_drop`]).
+    pub dropped: [u64; link_drop::COUNT],
+}

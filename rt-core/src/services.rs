@@ -5,8 +5,8 @@
 //! queue settings, so every process opens the service with the same parameters.
 
 use crate::frames::{
-    AgentStatus, ArmCommand, ArmState, BaseCommand, BaseState, LaserScan, PlantTruth, Report,
-    Request, SimCanFrame, SonarRing,
+    AgentStatus, ArmCommand, ArmState, BaseCommand, BaseState, LaserScan, LinkStatus, PlantTruth,
+    Report, Request, SimCanFrame, SonarRing,
 };
 use core::fmt::Debug;
 use iceoryx2::port::publisher::Publisher;
@@ -103,6 +103,8 @@ topic!(/// PLMRA → all: health, about 1 Hz (its presence tells requesters it r
     PlmraStatusTopic, AgentStatus, "plmra/status");
 topic!(/// Sim plant → tests and console: ground truth.
     PlantTruthTopic, PlantTruth, "plant/truth");
+topic!(/// Gateway → its own site: the off-board link's state, clock offset, delay, drops.
+    LinkStatusTopic, LinkStatus, "link/status");
 topic!(/// The simulated CAN bus `can0`: every node publishes and subscribes (a broadcast bus).
     SimCanTopic, SimCanFrame, "can/can0", HISTORY = 0, BUFFER = 512, PUBLISHERS = 8, SUBSCRIBERS = 8);
 
@@ -117,16 +119,57 @@ pub fn quiet_iceoryx2() {
     set_log_level_from_env_or(LogLevel::Error);
 }
 
-/// Creates an iceoryx2 node; dead nodes of earlier runs are cleaned up on the way.
+/// The environment variable naming the iceoryx2 domain (site) a process runs in. Unset or
+/// empty: the default domain. Two sites on one machine (`onboard`, `offboard`) set it to
+/// different names, so their processes cannot see each other's services and the gateway
+/// pair is their only link (DESIGN "Two sites").
+pub const SITE_ENV: &str = "ROBUTER_SITE";
+
+/// The domain named by [`SITE_ENV`], if set and not empty.
+pub fn site_from_env() -> Option<String> {
+    std::env::var(SITE_ENV).ok().filter(|s| !s.is_empty())
+}
+
+/// The iceoryx2 config of a domain: the default config with the file prefix
+/// `iox2_<domain>_` (iceoryx2's `domains` example). Domain names are `[A-Za-z0-9_-]`, at
+/// most 32 characters.
+pub fn domain_config(domain: &str) -> Result<iceoryx2::config::Config, ServiceError> {
+    let ok = !domain.is_empty()
+        && domain.len() <= 32
+        && domain
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+    if !ok {
+        return Err(err(
+            "domain",
+            domain,
+            "a domain name is 1 to 32 characters of A-Z, a-z, 0-9, `_` and `-`",
+        ));
+    }
+    let mut config = iceoryx2::config::Config::global_config().clone();
+    config.global.prefix = FileName::new(format!("iox2_{domain}_").as_bytes())
+        .map_err(|e| err("domain", domain, e))?;
+    Ok(config)
+}
+
+/// Creates an iceoryx2 node in the domain named by [`SITE_ENV`] (the default domain when
+/// unset); dead nodes of earlier runs are cleaned up on the way.
 pub fn node(name: &str) -> Result<Node<Ipc>, ServiceError> {
+    node_in(name, site_from_env().as_deref())
+}
+
+/// Creates an iceoryx2 node in the given domain (`None`: the default domain).
+pub fn node_in(name: &str, domain: Option<&str>) -> Result<Node<Ipc>, ServiceError> {
     static QUIET: std::sync::Once = std::sync::Once::new();
     QUIET.call_once(quiet_iceoryx2);
     let node_name: NodeName = name.try_into().map_err(|e| err("node", name, e))?;
-    let node = NodeBuilder::new()
+    let mut builder = NodeBuilder::new()
         .name(&node_name)
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<Ipc>()
-        .map_err(|e| err("node", name, e))?;
+        .signal_handling_mode(SignalHandlingMode::Disabled);
+    if let Some(d) = domain {
+        builder = builder.config(&domain_config(d)?);
+    }
+    let node = builder.create::<Ipc>().map_err(|e| err("node", name, e))?;
     let _ = node.try_cleanup_dead_nodes();
     Ok(node)
 }
@@ -188,4 +231,33 @@ pub fn take_newest<T: Debug + ZeroCopySend + Copy + 'static>(subscriber: &Sub<T>
         newest = Some(*sample.payload());
     }
     newest
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn two_domains_do_not_see_each_other() {
+        let robot = format!("dom{}", std::process::id());
+        let a = node_in("dom-a", Some("testsite_a")).unwrap();
+        let a2 = node_in("dom-a2", Some("testsite_a")).unwrap();
+        let b = node_in("dom-b", Some("testsite_b")).unwrap();
+        let p = publisher::<BaseStateTopic>(&a, &robot).unwrap();
+        let same = subscriber::<BaseStateTopic>(&a2, &robot).unwrap();
+        let other = subscriber::<BaseStateTopic>(&b, &robot).unwrap();
+        let mut f = BaseState::default();
+        f.header.seq = 42;
+        publish(&p, f).unwrap();
+        assert_eq!(take_newest(&same).map(|f| f.header.seq), Some(42));
+        assert_eq!(take_newest(&other), None, "domain b saw domain a's frame");
+    }
+
+    #[test]
+    fn bad_domain_names_are_refused() {
+        assert!(domain_config("a/b").is_err());
+        assert!(domain_config("").is_err());
+        assert!(domain_config(&"x".repeat(33)).is_err());
+        assert!(domain_config("onboard-1").is_ok());
+    }
 }
