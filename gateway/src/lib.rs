@@ -1,3 +1,28 @@
-//! The network gateway (its own issue): it will extend chosen iceoryx2 services over Zenoh
-//! between the on-board and the off-board PC, with authentication. It is the only crate
-//! that will depend on Zenoh, so nothing else pulls in a network stack.
+//! The off-board link (paper §5 and §6): one gateway process on each site extends chosen
+//! iceoryx2 services over Zenoh between the robot's PC and the operator's PC, with TLS,
+//! authentication and access control; it measures the clock offset and the link delay from
+//! its heartbeats, re-stamps what it delivers into the local clock, drops commands that
+//! arrive too old, and on the robot stops base and arm when the link is lost.
+//!
+//! It is the only crate that depends on Zenoh, so nothing else pulls in a network stack.
+//!
+//! - [`config`]: the site file, validated (file, key, reason).
+//! - [`envelope`]: the bytes on the wire, decoded without ever panicking.
+//! - [`clock`]: offset and delay from the NTP-style four stamps of the heartbeats.
+//! - [`bridge`]: the bridgeable topics, their classes, byte views and the two lanes.
+//! - [`zconf`]: the Zenoh session config (TLS, user/password, access rules).
+//! - [`certs`]: `gateway certs`, a CA and both sites' certificates.
+//! - [`run`]: the loop.
+//! - [`cli`]: the command line.
+
+#![deny(unsafe_op_in_unsafe_fn)]
+#![warn(missing_docs)]
+
+pub mod bridge;
+pub mod certs;
+pub mod cli;
+pub mod clock;
+pub mod config;
+pub mod envelope;
+pub mod run;
+pub mod zconf;
