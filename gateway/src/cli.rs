@@ -62,7 +62,9 @@ pub enum Cmd {
 /// Entry of the binary (and of `robot gateway …`).
 pub fn main_with_args(args: Vec<OsString>) -> Result<()> {
     let cli = Cli::parse_from(args);
+    use std::io::IsTerminal;
     let _ = tracing_subscriber::fmt()
+        .with_ansi(std::io::stdout().is_terminal())
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
                 tracing_subscriber::EnvFilter::new(

@@ -72,10 +72,8 @@ pub fn session_json(cfg: &SiteConfig) -> Value {
             // Reconnect fast when the peer comes back (the defaults wait up to 4 s).
             "retry": { "period_init_ms": 200, "period_max_ms": 1000, "period_increase_factor": 2 },
         },
-        "scouting": {
-            "multicast": { "enabled": false },
-            "gossip": { "enabled": false },
-        },
+        // Endpoints are explicit: multicast scouting fails across NAT and VPNs.
+        "scouting": { "multicast": { "enabled": false } },
         "timestamping": { "enabled": false },
         "transport": {
             "link": {},

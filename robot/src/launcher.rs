@@ -59,6 +59,12 @@ pub enum Cmd {
         /// Record each operative layer's CAN traffic to DIR/{base,arm}.log (candump format).
         #[arg(long)]
         record: Option<PathBuf>,
+        /// Two sites: the on-board processes (plant, OLMRA, OLARA, gateway) in one iceoryx2
+        /// domain, the off-board ones (gateway, piloting, this console) in another, linked
+        /// only by the gateway pair over Zenoh with TLS on loopback (certificates made in a
+        /// temporary folder).
+        #[arg(long)]
+        two_sites: bool,
     },
     /// Drive the base to a target (X m, Y m, θ degrees) and follow it until reached.
     Drive {
@@ -166,6 +172,7 @@ pub fn main_with_args(args: Vec<OsString>) -> Result<()> {
             "sim-plant" => return sim_plant::cli::main_with_args(rest),
             "piloting" => return piloting::run::main_with_args(rest),
             "harness" => return harness::cli::main_with_args(rest),
+            "gateway" => return gateway::cli::main_with_args(rest),
             _ => {}
         }
     }
@@ -179,7 +186,17 @@ pub fn main_with_args(args: Vec<OsString>) -> Result<()> {
             no_demo,
             duration,
             record,
-        } => sim(&cli.config, &kb, &robot, &world, !no_demo, duration, record),
+            two_sites,
+        } => sim(
+            &cli.config,
+            &kb,
+            &robot,
+            &world,
+            !no_demo,
+            duration,
+            record,
+            two_sites,
+        ),
         Cmd::Drive {
             x,
             y,
@@ -413,10 +430,14 @@ struct ChildProc {
 }
 
 impl ChildProc {
-    fn spawn(name: &'static str, args: &[String]) -> Result<Self> {
+    /// Starts a child in an iceoryx2 domain (`ROBUTER_SITE`), or the launcher's own.
+    fn spawn_in(name: &'static str, args: &[String], site: Option<&str>) -> Result<Self> {
         let exe = std::env::current_exe().context("locating the robot binary")?;
         let mut cmd = Command::new(exe);
         cmd.args(args);
+        if let Some(site) = site {
+            cmd.env(rt_core::services::SITE_ENV, site);
+        }
         // SAFETY: prctl is async-signal-safe; the closure only calls it between fork and exec.
         unsafe {
             cmd.pre_exec(|| {
@@ -464,6 +485,7 @@ fn sim(
     demo: bool,
     duration: Option<f64>,
     record: Option<PathBuf>,
+    two_sites: bool,
 ) -> Result<()> {
     let world = sim_plant::World::resolve(world_name)?;
     let load = rt_core::can::load::bus_load(kb.can.bitrate, kb.base_rate_hz(), kb.arm_rate_hz());
@@ -506,17 +528,73 @@ fn sim(
         arm_args.extend(["--record".into(), dir.join("arm.log").display().to_string()]);
     }
 
+    let (onboard, offboard) = if two_sites {
+        (
+            Some(crate::two_sites::ONBOARD_DOMAIN),
+            Some(crate::two_sites::OFFBOARD_DOMAIN),
+        )
+    } else {
+        (None, None)
+    };
+    let mut children = Vec::new();
+    let mut link = None;
+    let mut site_dir = None;
+    if two_sites {
+        // The console of this process runs on the off-board site. SAFETY: set_var before
+        // any thread of this process starts (the Ctrl-C handler's thread comes below).
+        unsafe {
+            std::env::set_var(
+                rt_core::services::SITE_ENV,
+                crate::two_sites::OFFBOARD_DOMAIN,
+            )
+        };
+        let dir = std::env::temp_dir().join(format!("robuter-two-sites-{}", std::process::id()));
+        let port = crate::two_sites::free_port()?;
+        let (on, off) = crate::two_sites::make(&dir, robot, port)?;
+        println!(
+            "two sites: on-board domain `{}`, off-board domain `{}`, linked by the gateways on tls/127.0.0.1:{port} (certificates in {})",
+            crate::two_sites::ONBOARD_DOMAIN,
+            crate::two_sites::OFFBOARD_DOMAIN,
+            dir.join("certs").display()
+        );
+        let gw = |f: &std::path::Path| {
+            vec![
+                "gateway".to_string(),
+                "run".into(),
+                "--config".into(),
+                f.display().to_string(),
+            ]
+        };
+        children.push(ChildProc::spawn_in("on-board gateway", &gw(&on), onboard)?);
+        children.push(ChildProc::spawn_in(
+            "off-board gateway",
+            &gw(&off),
+            offboard,
+        )?);
+        site_dir = Some(dir);
+    }
     let stop = stop_flag()?;
-    let mut children = vec![ChildProc::spawn("sim-plant", &plant_args)?];
-    children.push(ChildProc::spawn("operative base", &base_args)?);
-    children.push(ChildProc::spawn("operative arm", &arm_args)?);
-    children.push(ChildProc::spawn("piloting", &piloting_args)?);
+    children.push(ChildProc::spawn_in("sim-plant", &plant_args, onboard)?);
+    children.push(ChildProc::spawn_in("operative base", &base_args, onboard)?);
+    children.push(ChildProc::spawn_in("operative arm", &arm_args, onboard)?);
+    children.push(ChildProc::spawn_in("piloting", &piloting_args, offboard)?);
 
     let mut c = Console::open(robot)?;
+    if two_sites {
+        let node = rt_core::services::node(&format!("robot-link-{}", std::process::id()))?;
+        let sub =
+            rt_core::services::subscriber::<rt_core::services::LinkStatusTopic>(&node, robot)?;
+        link = Some((node, sub));
+    }
     c.wait_for_state(true, Duration::from_secs(20))?;
     c.wait_for_state(false, Duration::from_secs(20))?;
     println!(
-        "robot up: sim plant, OLMRA, OLARA, PLMRA and PLARA running (Ctrl-C stops everything)"
+        "robot up: sim plant, OLMRA, OLARA, PLMRA and PLARA running{} (Ctrl-C stops everything)",
+        if two_sites {
+            ", the operative layers reached through the gateways"
+        } else {
+            ""
+        }
     );
 
     let began = Instant::now();
@@ -537,6 +615,11 @@ fn sim(
         }
         if last.elapsed() > Duration::from_secs(1) {
             print_status(&mut c);
+            if let Some((_, sub)) = &link
+                && let Some(l) = rt_core::services::take_newest(sub)
+            {
+                println!("{}", link_line(&l));
+            }
             last = Instant::now();
         }
         std::thread::sleep(Duration::from_millis(50));
@@ -545,7 +628,34 @@ fn sim(
     for ch in children.iter_mut().rev() {
         ch.terminate();
     }
+    if let Some(dir) = site_dir {
+        let _ = std::fs::remove_dir_all(dir);
+    }
     result
+}
+
+/// One line for the off-board link's status.
+pub fn link_line(l: &rt_core::frames::LinkStatus) -> String {
+    use rt_core::frames::{link_drop, link_state};
+    let state = match l.state {
+        link_state::UP => "up",
+        link_state::LOST => "LOST",
+        _ => "connecting",
+    };
+    format!(
+        "link {state}  delay p50 {:.2} ms p99 {:.2} ms ({} samples)  offset {:+.3} ms  in {} out {}  dropped: stale {} denied {} malformed {} link-lost {} rate {}",
+        l.delay_p50_ns as f64 * 1e-6,
+        l.delay_p99_ns as f64 * 1e-6,
+        l.samples,
+        l.offset_ns as f64 * 1e-6,
+        l.frames_in,
+        l.frames_out,
+        l.dropped[link_drop::STALE],
+        l.dropped[link_drop::DENIED],
+        l.dropped[link_drop::MALFORMED],
+        l.dropped[link_drop::LINK_LOST],
+        l.dropped[link_drop::RATE],
+    )
 }
 
 /// The demo: arm to a pose; Move Gripper to a point 2 m ahead of the start, outside the
