@@ -106,10 +106,11 @@ pub enum PollMode {
 pub struct TlsFiles {
     /// The CA that signed the peer's certificate.
     pub ca: PathBuf,
-    /// This site's certificate (its Common Name is the site's identity).
-    pub certificate: PathBuf,
-    /// This site's private key.
-    pub private_key: PathBuf,
+    /// This site's certificate (its Common Name is the site's identity); a listener needs
+    /// one, a connector only for mutual TLS.
+    pub certificate: Option<PathBuf>,
+    /// This site's private key (with `certificate`).
+    pub private_key: Option<PathBuf>,
     /// Mutual TLS: the listener asks for and checks the connector's certificate.
     pub mutual: bool,
     /// The connector checks that the listener's certificate names the address it used.
@@ -249,8 +250,8 @@ mod raw {
     #[serde(deny_unknown_fields)]
     pub struct Tls {
         pub ca: PathBuf,
-        pub certificate: PathBuf,
-        pub private_key: PathBuf,
+        pub certificate: Option<PathBuf>,
+        pub private_key: Option<PathBuf>,
         #[serde(default = "yes")]
         pub mutual: bool,
         #[serde(default = "yes")]
@@ -459,18 +460,21 @@ impl SiteConfig {
 
         let tls = raw.tls.as_ref().map(|t| TlsFiles {
             ca: rel(&t.ca),
-            certificate: rel(&t.certificate),
-            private_key: rel(&t.private_key),
+            certificate: t.certificate.as_deref().map(rel),
+            private_key: t.private_key.as_deref().map(rel),
             mutual: t.mutual,
             verify_name: t.verify_name,
         });
         if let Some(t) = &tls {
-            for (k, p) in [
-                ("tls.ca", &t.ca),
-                ("tls.certificate", &t.certificate),
-                ("tls.private_key", &t.private_key),
-            ] {
-                if !p.is_file() {
+            let files = [
+                ("tls.ca", Some(&t.ca)),
+                ("tls.certificate", t.certificate.as_ref()),
+                ("tls.private_key", t.private_key.as_ref()),
+            ];
+            for (k, p) in files {
+                if let Some(p) = p
+                    && !p.is_file()
+                {
                     c.fail(
                         k,
                         format!(
@@ -479,6 +483,18 @@ impl SiteConfig {
                         ),
                     );
                 }
+            }
+            if t.certificate.is_some() != t.private_key.is_some() {
+                c.fail(
+                    "tls.private_key",
+                    "a certificate and its private key go together",
+                );
+            }
+            if !z.listen.is_empty() && t.certificate.is_none() {
+                c.fail(
+                    "tls.certificate",
+                    "a TLS listener needs its certificate and private key",
+                );
             }
         }
 

@@ -241,7 +241,7 @@ impl Gateway {
             if work == 0 {
                 match self.cfg.poll {
                     PollMode::Busy => std::hint::spin_loop(),
-                    PollMode::Sleep => std::thread::sleep(Duration::from_secs_f64(self.cfg.idle)),
+                    PollMode::Sleep => self.wait_idle(),
                 }
             }
         }
@@ -272,13 +272,18 @@ impl Gateway {
             self.held
                 .push_back((mono + hold, s.key_expr().as_str().to_owned(), bytes));
         }
-        while self.held.front().is_some_and(|(due, _, _)| *due <= mono) {
+        let released = now_ns();
+        while self
+            .held
+            .front()
+            .is_some_and(|(due, _, _)| *due <= released)
+        {
             if let Some((_, key, bytes)) = self.held.pop_front() {
                 self.handle(&key, &bytes, now_ns());
             }
         }
         if mono >= self.next_heartbeat_ns {
-            self.send_heartbeat(site_now);
+            self.send_heartbeat();
             let period = (1e9 / self.cfg.heartbeat_hz) as u64;
             self.next_heartbeat_ns = (self.next_heartbeat_ns + period).max(mono);
             work += 1;
@@ -291,7 +296,25 @@ impl Gateway {
         work
     }
 
-    fn send_heartbeat(&mut self, site_now: u64) {
+    /// Sleeps up to `poll.idle_us`, or until a frame held by the test delay is due; a
+    /// sample from the peer wakes it at once (the iceoryx2 side is polled at that rate).
+    fn wait_idle(&mut self) {
+        let mut wait = ns(self.cfg.idle);
+        let now = now_ns();
+        if let Some((due, _, _)) = self.held.front() {
+            wait = wait.min(due.saturating_sub(now));
+        }
+        if let Ok(Some(s)) = self.sub.recv_timeout(Duration::from_nanos(wait)) {
+            let mono = now_ns();
+            let bytes = s.payload().to_bytes().into_owned();
+            let due = mono + ns(self.cfg.inject_delay);
+            self.held
+                .push_back((due, s.key_expr().as_str().to_owned(), bytes));
+        }
+    }
+
+    fn send_heartbeat(&mut self) {
+        let site_now = self.site_now(now_ns());
         let (echo_peer_send_ns, echo_local_recv_ns) = self.last_peer.unwrap_or((0, 0));
         let hb = Heartbeat {
             echo_peer_send_ns,
@@ -476,7 +499,7 @@ impl Gateway {
             causes.push("the listener's certificate has no SAN for the address in zenoh.connect (tls.verify_name)".into());
             if self.cfg.tls.as_ref().is_some_and(|t| t.mutual) {
                 causes.push(
-                    "mutual TLS: this site's certificate is missing or signed by another CA".into(),
+                    "mutual TLS: a site's certificate is missing or signed by another CA".into(),
                 );
             }
         }

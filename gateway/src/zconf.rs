@@ -87,13 +87,15 @@ pub fn session_json(cfg: &SiteConfig) -> Value {
             "enable_mtls": t.mutual,
             "verify_name_on_connect": t.verify_name,
         });
-        if !cfg.listen.is_empty() {
-            tls["listen_certificate"] = json!(p(&t.certificate));
-            tls["listen_private_key"] = json!(p(&t.private_key));
-        }
-        if !cfg.connect.is_empty() {
-            tls["connect_certificate"] = json!(p(&t.certificate));
-            tls["connect_private_key"] = json!(p(&t.private_key));
+        if let (Some(cert), Some(key)) = (&t.certificate, &t.private_key) {
+            if !cfg.listen.is_empty() {
+                tls["listen_certificate"] = json!(p(cert));
+                tls["listen_private_key"] = json!(p(key));
+            }
+            if !cfg.connect.is_empty() {
+                tls["connect_certificate"] = json!(p(cert));
+                tls["connect_private_key"] = json!(p(key));
+            }
         }
         c["transport"]["link"]["tls"] = tls;
     }

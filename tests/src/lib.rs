@@ -40,6 +40,28 @@ impl Proc {
         }
     }
 
+    /// Starts the `robot` binary in an iceoryx2 domain (`ROBUTER_SITE`), its output
+    /// (stdout and stderr) written to `log` when given, else to the test's output.
+    pub fn robot_in(exe: &str, args: &[&str], site: &str, log: Option<&std::path::Path>) -> Self {
+        let mut cmd = Command::new(exe);
+        cmd.args(args)
+            .env(services::SITE_ENV, site)
+            .stdin(Stdio::null());
+        if let Some(log) = log {
+            let f = std::fs::File::create(log)
+                .unwrap_or_else(|e| panic!("creating {}: {e}", log.display()));
+            let f2 = f.try_clone().expect("log file handle");
+            cmd.stdout(f).stderr(f2);
+        }
+        let child = cmd
+            .spawn()
+            .unwrap_or_else(|e| panic!("starting robot {args:?} in {site}: {e}"));
+        Self {
+            name: format!("[{site}] {}", args.join(" ")),
+            child,
+        }
+    }
+
     /// Sends a signal to the process.
     pub fn signal(&self, sig: i32) {
         // SAFETY: kill(2) on our own child's pid.
@@ -84,6 +106,13 @@ pub const SIGINT: i32 = 2;
 pub fn node(tag: &str) -> iceoryx2::node::Node<Ipc> {
     services::quiet_iceoryx2();
     services::node(&format!("test-{tag}-{}", std::process::id())).expect("test node")
+}
+
+/// A test's own iceoryx2 node in a domain (`None`: the default one).
+pub fn node_in(tag: &str, domain: &str) -> iceoryx2::node::Node<Ipc> {
+    services::quiet_iceoryx2();
+    services::node_in(&format!("test-{tag}-{}", std::process::id()), Some(domain))
+        .expect("test node")
 }
 
 /// Receives every frame on `sub` until `pred` holds for one (returned) or `timeout` passes.
