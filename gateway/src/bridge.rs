@@ -8,14 +8,14 @@ use crate::envelope::{self, DecodeError, Kind};
 use iceoryx2::node::Node;
 use rt_core::frames::{
     AgentStatus, ArmCommand, ArmState, BaseCommand, BaseState, LaserScan, PlantTruth, Report,
-    Request, SonarRing, link_drop,
+    Request, SonarRing, TestImage, link_drop,
 };
 use rt_core::services::{self, Ipc, Pub, ServiceError, Sub, Topic};
 use rt_core::services::{
     ArmCommandTopic, ArmReportTopic, ArmStateTopic, ArmStatusTopic, BaseCommandTopic,
     BaseReportTopic, BaseStateTopic, BaseStatusTopic, LaserTopic, PlantTruthTopic,
     PlaraReportTopic, PlaraRequestTopic, PlaraStatusTopic, PlmraReportTopic, PlmraRequestTopic,
-    PlmraStatusTopic, SonarTopic,
+    PlmraStatusTopic, SonarTopic, TestImageTopic,
 };
 
 /// What a topic is to the link: it decides who may send it and what is checked on receipt.
@@ -99,6 +99,7 @@ wire!(AgentStatus);
 wire!(PlantTruth);
 wire!(Request, deadline_ns);
 wire!(Report);
+wire!(TestImage);
 
 /// The frame's bytes.
 pub fn as_bytes<T: WireFrame>(v: &T) -> &[u8] {
@@ -139,6 +140,7 @@ pub const TOPIC_CLASSES: &[(&str, TopicClass)] = &[
     ("arm/status", TopicClass::Status),
     ("plara/status", TopicClass::Status),
     ("plmra/status", TopicClass::Status),
+    ("test/image", TopicClass::State),
 ];
 
 /// Every bridgeable topic path.
@@ -160,6 +162,7 @@ pub const TOPICS: &[&str] = &[
     "arm/status",
     "plara/status",
     "plmra/status",
+    "test/image",
 ];
 
 /// The class of a topic path, if it is bridgeable.
@@ -416,6 +419,7 @@ macro_rules! by_path {
             "arm/status" => Some($f::<ArmStatusTopic>($($args),*)),
             "plara/status" => Some($f::<PlaraStatusTopic>($($args),*)),
             "plmra/status" => Some($f::<PlmraStatusTopic>($($args),*)),
+            "test/image" => Some($f::<TestImageTopic>($($args),*)),
             _ => None,
         }
     };
@@ -450,6 +454,9 @@ mod tests {
     #[test]
     fn every_topic_has_a_class_and_both_lanes() {
         assert_eq!(TOPICS.len(), TOPIC_CLASSES.len());
+        for (t, (p, _)) in TOPICS.iter().zip(TOPIC_CLASSES) {
+            assert_eq!(t, p);
+        }
         let node = services::node_in("gw-bridge-test", Some("gwtest")).unwrap();
         let robot = format!("gwb{}", std::process::id());
         for t in TOPICS {

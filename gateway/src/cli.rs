@@ -99,6 +99,8 @@ pub fn main_with_args(args: Vec<OsString>) -> Result<()> {
                 }
                 std::thread::sleep(Duration::from_millis(20));
             }
+            // Let the peer's subscriber declarations arrive, so that no put finds no route.
+            std::thread::sleep(Duration::from_millis(500));
             let key = crate::bridge::key(&cfg.robot, &topic);
             let n = bytes.unwrap_or_else(|| frame_size(&topic));
             let payload = vec![0u8; n];

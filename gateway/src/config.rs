@@ -95,7 +95,8 @@ impl ZenohMode {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum PollMode {
-    /// Spin (lowest latency, one CPU busy).
+    /// Poll without sleeping, yielding the CPU between empty polls (lowest latency, one
+    /// CPU kept busy).
     Busy,
     /// Sleep `idle_us` between empty polls.
     Sleep,

@@ -12,6 +12,8 @@
 //! - [`bridge`]: the bridgeable topics, their classes, byte views and the two lanes.
 //! - [`zconf`]: the Zenoh session config (TLS, user/password, access rules).
 //! - [`certs`]: `gateway certs`, a CA and both sites' certificates.
+//! - [`pair`]: a site pair's files for one machine (launcher, tests, bench).
+//! - [`probe`]: bare Zenoh between two sites, the bench's reference.
 //! - [`run`]: the loop.
 //! - [`cli`]: the command line.
 
@@ -24,5 +26,7 @@ pub mod cli;
 pub mod clock;
 pub mod config;
 pub mod envelope;
+pub mod pair;
+pub mod probe;
 pub mod run;
 pub mod zconf;

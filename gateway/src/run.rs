@@ -19,13 +19,21 @@ use rt_core::requests::{ArmCmdKind, BaseCmdKind};
 use rt_core::services::{self, ArmCommandTopic, BaseCommandTopic, LinkStatusTopic, Pub};
 use std::collections::{HashMap, VecDeque};
 use std::sync::Arc;
+use std::sync::atomic::AtomicU64;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Receiver, SyncSender, TrySendError};
 use std::time::Duration;
 use zenoh::Wait;
-use zenoh::handlers::FifoChannelHandler;
 use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::{CongestionControl, Priority};
-use zenoh::sample::{Locality, Sample};
+use zenoh::sample::Locality;
+
+/// What the peer put, stamped (local CLOCK_MONOTONIC) by Zenoh's receive thread when it
+/// arrived: the receive stamp of the NTP exchange is taken as early as the stack allows.
+type Arrival = (u64, String, Vec<u8>);
+
+/// Samples waiting between Zenoh's receive thread and the loop (more are dropped, counted).
+pub const ARRIVAL_QUEUE: usize = 4096;
 
 /// How often the gateway resends STOP while the link stays lost (ns).
 pub const STOP_REPEAT_NS: u64 = 1_000_000_000;
@@ -78,7 +86,9 @@ pub struct Gateway {
     out: Vec<Lane>,
     inbound: HashMap<String, Box<dyn Inbound>>,
     peer_heartbeat_key: String,
-    sub: Subscriber<FifoChannelHandler<Sample>>,
+    _sub: Subscriber<()>,
+    arrivals: Receiver<Arrival>,
+    arrivals_lost: Arc<AtomicU64>,
     heartbeat: Publisher<'static>,
     status: Pub<LinkStatus>,
     stops: Option<(Pub<BaseCommand>, Pub<ArmCommand>)>,
@@ -136,10 +146,23 @@ impl Gateway {
                 .ok_or_else(|| anyhow!("`{}` is not bridgeable", s.topic))??;
             inbound.insert(bridge::key(&robot, &s.topic), lane);
         }
+        let (tx, arrivals): (SyncSender<Arrival>, _) = std::sync::mpsc::sync_channel(ARRIVAL_QUEUE);
+        let arrivals_lost = Arc::new(AtomicU64::new(0));
+        let lost = arrivals_lost.clone();
         let sub = session
             .declare_subscriber(format!("robuter/{robot}/**"))
             .allowed_origin(Locality::Remote)
-            .with(zenoh::handlers::FifoChannel::new(4096))
+            .callback(move |s| {
+                let t = now_ns();
+                let a = (
+                    t,
+                    s.key_expr().as_str().to_owned(),
+                    s.payload().to_bytes().into_owned(),
+                );
+                if let Err(TrySendError::Full(_)) = tx.try_send(a) {
+                    lost.fetch_add(1, Ordering::Relaxed);
+                }
+            })
             .wait()
             .map_err(|e| anyhow!("declaring the Zenoh subscriber: {e}"))?;
         let heartbeat = publisher(
@@ -163,7 +186,9 @@ impl Gateway {
             session,
             out,
             inbound,
-            sub,
+            _sub: sub,
+            arrivals,
+            arrivals_lost,
             heartbeat,
             status,
             stops,
@@ -240,7 +265,8 @@ impl Gateway {
             let work = self.step(now_ns());
             if work == 0 {
                 match self.cfg.poll {
-                    PollMode::Busy => std::hint::spin_loop(),
+                    // Yield rather than spin: Zenoh's own threads need the core too.
+                    PollMode::Busy => std::thread::yield_now(),
                     PollMode::Sleep => self.wait_idle(),
                 }
             }
@@ -266,11 +292,9 @@ impl Gateway {
             work += l.lane.poll(&mut ctx, &mut put);
         }
         let hold = ns(self.cfg.inject_delay);
-        while let Ok(Some(s)) = self.sub.try_recv() {
+        while let Ok((t, key, bytes)) = self.arrivals.try_recv() {
             work += 1;
-            let bytes = s.payload().to_bytes().into_owned();
-            self.held
-                .push_back((mono + hold, s.key_expr().as_str().to_owned(), bytes));
+            self.held.push_back((t + hold, key, bytes));
         }
         let released = now_ns();
         while self
@@ -278,8 +302,8 @@ impl Gateway {
             .front()
             .is_some_and(|(due, _, _)| *due <= released)
         {
-            if let Some((_, key, bytes)) = self.held.pop_front() {
-                self.handle(&key, &bytes, now_ns());
+            if let Some((due, key, bytes)) = self.held.pop_front() {
+                self.handle(&key, &bytes, due);
             }
         }
         if mono >= self.next_heartbeat_ns {
@@ -304,12 +328,9 @@ impl Gateway {
         if let Some((due, _, _)) = self.held.front() {
             wait = wait.min(due.saturating_sub(now));
         }
-        if let Ok(Some(s)) = self.sub.recv_timeout(Duration::from_nanos(wait)) {
-            let mono = now_ns();
-            let bytes = s.payload().to_bytes().into_owned();
-            let due = mono + ns(self.cfg.inject_delay);
+        if let Ok((t, key, bytes)) = self.arrivals.recv_timeout(Duration::from_nanos(wait)) {
             self.held
-                .push_back((due, s.key_expr().as_str().to_owned(), bytes));
+                .push_back((t + ns(self.cfg.inject_delay), key, bytes));
         }
     }
 
@@ -333,7 +354,8 @@ impl Gateway {
         }
     }
 
-    fn handle(&mut self, key: &str, bytes: &[u8], mono: u64) {
+    /// Handles one envelope from the peer that arrived (test delay included) at `received`.
+    fn handle(&mut self, key: &str, bytes: &[u8], received: u64) {
         let env = match envelope::decode(bytes) {
             Ok(e) => e,
             Err(e) => {
@@ -354,7 +376,7 @@ impl Gateway {
                 self.counters.dropped[link_drop::MALFORMED] += 1;
                 return;
             };
-            self.on_heartbeat(env.stamp_ns, hb, mono);
+            self.on_heartbeat(env.stamp_ns, hb, received);
             return;
         }
         let Some(lane) = self.inbound.get_mut(key) else {
@@ -374,7 +396,7 @@ impl Gateway {
         }
         let skew = (self.cfg.clock_skew * 1e9).round() as i64;
         let ctx = InCtx {
-            now_ns: mono,
+            now_ns: now_ns(),
             offset_ns: self.estimate.map(|e| e.offset_ns + skew),
             max_age_ns: ns(self.cfg.command_max_age),
             commands_since_ns: (self.state == link_state::UP).then_some(self.up_since_ns),
@@ -537,7 +559,11 @@ impl Gateway {
             frames_in: self.counters.delivered,
             frames_out: self.counters.out,
             stops_sent: self.stops_sent,
-            dropped: self.counters.dropped,
+            dropped: {
+                let mut d = self.counters.dropped;
+                d[link_drop::SEND] += self.arrivals_lost.load(Ordering::Relaxed);
+                d
+            },
         };
         let _ = services::publish(&self.status, s);
     }

@@ -484,7 +484,8 @@ pub mod link_drop {
     pub const LINK_LOST: usize = 5;
     /// Outbound frames of a rate-limited topic not sent (a newer one replaced them).
     pub const RATE: usize = 6;
-    /// Outbound frames Zenoh refused to send.
+    /// Frames that could not be passed on: a Zenoh put or an iceoryx2 publish failed, or
+    /// the gateway's arrival queue was full.
     pub const SEND: usize = 7;
     /// Number of counters.
     pub const COUNT: usize = 8;
@@ -525,4 +526,36 @@ pub struct LinkStatus {
     pub stops_sent: u64,
     /// Frames dropped since start, by reason (indices in [`link_drop`]).
     pub dropped: [u64; link_drop::COUNT],
+}
+
+/// Width of a [`TestImage`] (pixels).
+pub const TEST_IMAGE_WIDTH: usize = 640;
+/// Height of a [`TestImage`] (pixels).
+pub const TEST_IMAGE_HEIGHT: usize = 480;
+
+/// A camera-sized test frame (640 × 480, 8-bit grey) for the gateway's rate-capped,
+/// newest-only lane and its bench, until the camera service (issue 11) exists.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("RobuterTestImage")]
+pub struct TestImage {
+    /// Common header.
+    pub header: Header,
+    /// Width (pixels).
+    pub width: u32,
+    /// Height (pixels).
+    pub height: u32,
+    /// Pixels, row-major, one byte each.
+    pub pixels: [u8; TEST_IMAGE_WIDTH * TEST_IMAGE_HEIGHT],
+}
+
+impl Default for TestImage {
+    fn default() -> Self {
+        Self {
+            header: Header::default(),
+            width: TEST_IMAGE_WIDTH as u32,
+            height: TEST_IMAGE_HEIGHT as u32,
+            pixels: [0; TEST_IMAGE_WIDTH * TEST_IMAGE_HEIGHT],
+        }
+    }
 }

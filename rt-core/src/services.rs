@@ -6,7 +6,7 @@
 
 use crate::frames::{
     AgentStatus, ArmCommand, ArmState, BaseCommand, BaseState, LaserScan, LinkStatus, PlantTruth,
-    Report, Request, SimCanFrame, SonarRing,
+    Report, Request, SimCanFrame, SonarRing, TestImage,
 };
 use core::fmt::Debug;
 use iceoryx2::port::publisher::Publisher;
@@ -105,6 +105,9 @@ topic!(/// Sim plant → tests and console: ground truth.
     PlantTruthTopic, PlantTruth, "plant/truth");
 topic!(/// Gateway → its own site: the off-board link's state, clock offset, delay, drops.
     LinkStatusTopic, LinkStatus, "link/status");
+topic!(/// Tests and benches: camera-sized frames (the camera service is issue 11). A small
+    /// queue and few ports: each sample is 300 KB of shared memory.
+    TestImageTopic, TestImage, "test/image", HISTORY = 0, BUFFER = 2, PUBLISHERS = 2, SUBSCRIBERS = 4);
 topic!(/// The simulated CAN bus `can0`: every node publishes and subscribes (a broadcast bus).
     SimCanTopic, SimCanFrame, "can/can0", HISTORY = 0, BUFFER = 512, PUBLISHERS = 8, SUBSCRIBERS = 8);
 

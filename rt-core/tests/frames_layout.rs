@@ -51,5 +51,6 @@ fn documented_layouts_match() {
     check::<Request>("Request", &d);
     check::<Report>("Report", &d);
     check::<LinkStatus>("LinkStatus", &d);
-    assert_eq!(d.len(), 13, "every documented frame is checked");
+    check::<TestImage>("TestImage", &d);
+    assert_eq!(d.len(), 14, "every documented frame is checked");
 }
