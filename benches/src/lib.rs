@@ -7,6 +7,8 @@
 //!   iceoryx2 and TCP loopback.
 //! - [`replay`]: CAN frames per second through the sim plant and the operative layers, in
 //!   lockstep and in trace replay, and the simulator's real-time factor.
+//! - [`gateway`]: one-way latency through the gateway pair against bare Zenoh, for the
+//!   state frame and a camera-sized frame at 15 Hz.
 //! - [`micro`]: glue of the criterion micro-benchmarks (`cycle_parts`).
 //!
 //! Every bench prints a table, writes the same figures as JSON to
@@ -16,6 +18,7 @@
 
 pub mod args;
 pub mod cyclictest;
+pub mod gateway;
 pub mod ipc;
 pub mod jitter;
 pub mod load;

@@ -40,7 +40,10 @@ const ALLOWED: &[(&str, &[&str])] = &[
             "robot",
         ],
     ),
-    ("benches", &["rt-core", "operative", "sim-plant", "harness"]),
+    (
+        "benches",
+        &["rt-core", "operative", "sim-plant", "harness", "gateway"],
+    ),
 ];
 
 /// Outside crates only one workspace crate may pull in.
