@@ -164,7 +164,8 @@ fn gateway_case<F: Copy + std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 's
                 got = true;
                 break;
             }
-            std::hint::spin_loop();
+            // Yield, as the busy gateways do: Zenoh's threads need the two cores too.
+            std::thread::yield_now();
         }
         lost += u64::from(!got);
         next += period;

@@ -247,7 +247,7 @@ pub trait Inbound {
 struct OutLane<T: Topic> {
     sub: Sub<T::Frame>,
     period_ns: Option<u64>,
-    last_sent_ns: Option<u64>,
+    next_due_ns: Option<u64>,
     pending: Option<T::Frame>,
     seq: u64,
 }
@@ -276,11 +276,14 @@ where
                         ctx.counters.dropped[link_drop::RATE] += 1;
                     }
                 }
-                let due = self
-                    .last_sent_ns
-                    .is_none_or(|t| ctx.now_ns.saturating_sub(t) >= period);
+                // The schedule advances by whole periods from its own last slot, not from
+                // the send time: a source at the capped rate with jitter is not delayed a
+                // little more at every frame (it was: the lag grew to a whole period).
+                // After a pause the schedule restarts at now (at most two frames close).
+                let due = self.next_due_ns.is_none_or(|t| ctx.now_ns >= t);
                 if due && let Some(f) = self.pending.take() {
-                    self.last_sent_ns = Some(ctx.now_ns);
+                    let slot = self.next_due_ns.unwrap_or(ctx.now_ns);
+                    self.next_due_ns = Some((slot + period).max(ctx.now_ns));
                     sent += usize::from(self.send(f, ctx, put));
                 }
             }
@@ -380,7 +383,7 @@ where
     Ok(Box::new(OutLane::<T> {
         sub: services::subscriber::<T>(node, robot)?,
         period_ns: rate_hz.map(|r| (1e9 / r).round() as u64),
-        last_sent_ns: None,
+        next_due_ns: None,
         pending: None,
         seq: 0,
     }))
@@ -575,6 +578,43 @@ mod tests {
             Err(link_drop::NO_CLOCK)
         );
         assert!(services::take_newest(&sub).is_none());
+    }
+
+    #[test]
+    fn a_source_at_the_capped_rate_is_not_delayed_more_and_more() {
+        let node = services::node_in("gw-rate-lag", Some("gwtest")).unwrap();
+        let robot = format!("gwl{}", std::process::id());
+        let p = services::publisher::<SonarTopic>(&node, &robot).unwrap();
+        let mut lane = outbound("base/sonar", &node, &robot, Some(15.0))
+            .unwrap()
+            .unwrap();
+        let (mut buf, mut counters) = (Vec::new(), Counters::default());
+        let period = 1_000_000_000 / 15;
+        let mut sent_at = Vec::new();
+        for k in 0..30u64 {
+            // A 15 Hz source, each frame 0.3 ms early or late; polled every 0.1 ms.
+            let at = k * period + if k % 2 == 0 { 300_000 } else { 0 };
+            services::publish(&p, SonarRing::default()).unwrap();
+            let mut now = at;
+            loop {
+                let mut ctx = OutCtx {
+                    now_ns: now,
+                    skew_ns: 0,
+                    buf: &mut buf,
+                    counters: &mut counters,
+                };
+                let mut put = |_: &[u8]| true;
+                if lane.poll(&mut ctx, &mut put) == 1 {
+                    break;
+                }
+                now += 100_000;
+                assert!(now - at < period, "frame {k} waited a whole period");
+            }
+            sent_at.push(now - at);
+        }
+        // Each waits at most the jitter (0.3 ms) and one poll step, never a lag that grows
+        // frame by frame.
+        assert!(sent_at.iter().all(|w| *w <= 400_000), "{sent_at:?}");
     }
 
     #[test]

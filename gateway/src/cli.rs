@@ -93,7 +93,10 @@ pub fn main_with_args(args: Vec<OsString>) -> Result<()> {
             let cfg = SiteConfig::load(&config)?;
             let session = crate::run::open_session(&cfg)?;
             let start = Instant::now();
-            while session.info().peers_zid().wait().count() == 0 {
+            let connected = |s: &zenoh::Session| {
+                s.info().peers_zid().wait().count() + s.info().routers_zid().wait().count()
+            };
+            while connected(&session) == 0 {
                 if start.elapsed() > Duration::from_secs_f64(cfg.peer_timeout) {
                     bail!("no peer within {} s", cfg.peer_timeout);
                 }

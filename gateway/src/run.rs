@@ -41,9 +41,17 @@ pub const STOP_REPEAT_NS: u64 = 1_000_000_000;
 /// Opens the site's Zenoh session.
 pub fn open_session(cfg: &SiteConfig) -> Result<zenoh::Session> {
     let zc = zconf::session_config(cfg).map_err(|e| anyhow!("{}: {e}", cfg.file.display()))?;
-    zenoh::open(zc)
-        .wait()
-        .map_err(|e| anyhow!("opening the Zenoh session of {}: {e}", cfg.file.display()))
+    zenoh::open(zc).wait().map_err(|e| {
+        let hint = if cfg.mode == crate::config::ZenohMode::Client {
+            format!(
+                " (no router reachable at {:?} within {} s: is it running, and do its CA, certificate name and users file match this site's?)",
+                cfg.connect, cfg.peer_timeout
+            )
+        } else {
+            String::new()
+        };
+        anyhow!("opening the Zenoh session of {}: {e}{hint}", cfg.file.display())
+    })
 }
 
 fn qos(class: TopicClass) -> (Priority, bool) {

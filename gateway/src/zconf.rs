@@ -80,6 +80,12 @@ pub fn session_json(cfg: &SiteConfig) -> Value {
             "auth": {},
         },
     });
+    if cfg.mode == crate::config::ZenohMode::Client {
+        // A client has one router: wait for it up to the peer timeout, then fail loudly
+        // (Zenoh's default gives up at once when the router is not up yet).
+        c["connect"]["timeout_ms"] = json!((cfg.peer_timeout * 1e3).round() as i64);
+        c["connect"]["exit_on_failure"] = json!(true);
+    }
     if let Some(t) = &cfg.tls {
         let p = |x: &std::path::Path| x.display().to_string();
         let mut tls = json!({

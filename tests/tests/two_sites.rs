@@ -613,3 +613,31 @@ fn an_injected_delay_is_estimated_and_old_commands_are_dropped() {
     .unwrap_or_else(|l| panic!("old commands not counted: {l:?}"));
     assert_eq!(l.dropped[link_drop::STALE], stale_before + 5, "{l:?}");
 }
+
+#[test]
+fn a_router_and_its_client_carry_the_link_too() {
+    let _g = serial();
+    // A fleet: the robot's gateway is a Zenoh router, the operator's a client of it.
+    let s = Sites::new("fleet");
+    let on = s.write(
+        "on-router.toml",
+        ONBOARD_TEMPLATE,
+        &[("mode = \"peer\"", "mode = \"router\"")],
+    );
+    let off = s.write(
+        "off-client.toml",
+        OFFBOARD_TEMPLATE,
+        &[("mode = \"peer\"", "mode = \"client\"")],
+    );
+    let probe = Probe::new(&s.robot);
+    let n = node_in("fleet", OFFBOARD_DOMAIN);
+    let link = services::subscriber::<LinkStatusTopic>(&n, &s.robot).unwrap();
+    let _on = s.gateway(&on, ONBOARD_DOMAIN, "on.log");
+    let _off = s.gateway(&off, OFFBOARD_DOMAIN, "off.log");
+    wait_link(&link, Duration::from_secs(10), |l| {
+        l.state == link_state::UP
+    })
+    .unwrap_or_else(|_| panic!("no link: {}\n{}", s.log("on.log"), s.log("off.log")));
+    let (states, cmds) = probe.exchange(Duration::from_secs(2));
+    assert!(states > 20 && cmds > 20, "{states} states, {cmds} commands");
+}
