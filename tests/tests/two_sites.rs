@@ -404,8 +404,14 @@ fn link_loss_stops_base_and_arm_and_its_return_moves_nothing() {
     let base_sub = services::subscriber::<BaseStateTopic>(&n, r).unwrap();
     let arm_sub = services::subscriber::<ArmStateTopic>(&n, r).unwrap();
     let link = services::subscriber::<LinkStatusTopic>(&n, r).unwrap();
-    let _on_gw = s.gateway(&s.on, ONBOARD_DOMAIN, "on.log");
-    let mut off_gw = s.gateway(&s.off, OFFBOARD_DOMAIN, "off.log");
+    // A link timeout of 150 ms: timeout + 2 heartbeats (190 ms) is shorter than the 200 ms
+    // a target's lease can still run after its last renewal (300 ms lease, renewed every
+    // 100 ms), so it is the gateway's STOP that the bound checks, not the lease.
+    let fast = [("timeout_ms = 250", "timeout_ms = 150")];
+    let on_file = s.write("on-loss.toml", ONBOARD_TEMPLATE, &fast);
+    let off_file = s.write("off-loss.toml", OFFBOARD_TEMPLATE, &fast);
+    let _on_gw = s.gateway(&on_file, ONBOARD_DOMAIN, "on.log");
+    let mut off_gw = s.gateway(&off_file, OFFBOARD_DOMAIN, "off.log");
     wait_link(&link, Duration::from_secs(15), |l| {
         l.state == link_state::UP
     })
@@ -440,7 +446,7 @@ fn link_loss_stops_base_and_arm_and_its_return_moves_nothing() {
 
     // Kill the off-board gateway; both layers must be in mode STOPPED within the link
     // timeout plus two heartbeat periods, as their own published frames say.
-    let timeout_ns = 250 * MS;
+    let timeout_ns = 150 * MS;
     let heartbeat_ns = 20 * MS;
     let killed = now_ns();
     off_gw.signal(SIGKILL);
@@ -497,7 +503,7 @@ fn link_loss_stops_base_and_arm_and_its_return_moves_nothing() {
         }
         std::thread::sleep(Duration::from_millis(5));
     }
-    let _off_gw2 = s.gateway(&s.off, OFFBOARD_DOMAIN, "off2.log");
+    let _off_gw2 = s.gateway(&off_file, OFFBOARD_DOMAIN, "off2.log");
     wait_link(&link, Duration::from_secs(15), |l| {
         l.state == link_state::UP
     })
