@@ -194,6 +194,9 @@ pub struct SiteConfig {
     pub poll: PollMode,
     /// Sleep between empty polls in `Sleep` mode (s).
     pub idle: f64,
+    /// SCHED_FIFO priority of the gateway and of Zenoh's threads (0: the normal scheduler).
+    /// Below the operative loops': a loaded PC must not starve the link into a false loss.
+    pub priority: u8,
     /// The bridged services.
     pub services: Vec<ServiceConfig>,
     /// Test knob: hold every frame received from the peer this long before handling it (s).
@@ -312,6 +315,8 @@ mod raw {
         pub mode: PollMode,
         #[serde(default = "idle")]
         pub idle_us: f64,
+        #[serde(default)]
+        pub priority: u8,
     }
 
     fn idle() -> f64 {
@@ -323,6 +328,7 @@ mod raw {
             Self {
                 mode: PollMode::Sleep,
                 idle_us: idle(),
+                priority: 0,
             }
         }
     }
@@ -545,6 +551,15 @@ impl SiteConfig {
         }
         let window = c.range("link.window_ms", l.window_ms, 100.0, 600_000.0) * 1e-3;
         let idle = c.range("poll.idle_us", raw.poll.idle_us, 0.0, 100_000.0) * 1e-6;
+        if raw.poll.priority > 0 && raw.poll.mode == PollMode::Busy {
+            c.fail("poll.priority", "a busy gateway under SCHED_FIFO would starve every normal process of its CPU: use mode = \"sleep\"");
+        }
+        if raw.poll.priority > 98 {
+            c.fail(
+                "poll.priority",
+                format!("{} is out of range [0, 98]", raw.poll.priority),
+            );
+        }
 
         let mut services: Vec<ServiceConfig> = Vec::new();
         for (i, s) in raw.service.iter().enumerate() {
@@ -619,6 +634,7 @@ impl SiteConfig {
             window,
             poll: raw.poll.mode,
             idle,
+            priority: raw.poll.priority,
             services,
             inject_delay,
             clock_skew,
@@ -704,6 +720,10 @@ rate_hz = 15
         assert_eq!(e.key, "service[1].rate_hz");
         let e = parse(&GOOD.replace("side = \"offboard\"", "side = \"moon\"")).unwrap_err();
         assert_eq!(e.key, "site.side");
+        let busy_fifo = GOOD.replace("[link]", "[poll]\nmode = \"busy\"\npriority = 10\n[link]");
+        let e = parse(&busy_fifo).unwrap_err();
+        assert_eq!(e.key, "poll.priority");
+        assert!(parse(&busy_fifo.replace("\"busy\"", "\"sleep\"")).is_ok());
         let e = parse("[site\n").unwrap_err();
         assert!(
             e.key.is_empty() && e.to_string().starts_with("site.toml:"),

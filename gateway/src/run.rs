@@ -315,6 +315,8 @@ impl Gateway {
             }
         }
         if mono >= self.next_heartbeat_ns {
+            // The window is trimmed at the heartbeat rate, not at every pass of the loop.
+            self.est.expire(self.site_now(mono));
             self.send_heartbeat();
             let period = (1e9 / self.cfg.heartbeat_hz) as u64;
             self.next_heartbeat_ns = (self.next_heartbeat_ns + period).max(mono);
@@ -479,9 +481,6 @@ impl Gateway {
             self.next_peer_check_ns = mono + ns(self.cfg.peer_timeout);
             self.no_peer_error(mono);
         }
-        if self.est.offset_ns().is_some() {
-            self.est.expire(self.site_now(mono));
-        }
     }
 
     fn send_stops(&mut self, mono: u64) {
@@ -582,6 +581,24 @@ impl Gateway {
     }
 }
 
+/// Puts this thread (and the threads it starts from now on) under SCHED_FIFO at `prio`;
+/// when refused, says so loudly and runs on under the normal scheduler.
+fn set_fifo(prio: u8) {
+    let param = libc::sched_param {
+        sched_priority: i32::from(prio),
+    };
+    // SAFETY: sched_setscheduler(0, ..) changes the calling thread's policy; param is valid.
+    let r = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
+    if r == 0 {
+        tracing::info!("gateway thread and Zenoh's threads under SCHED_FIFO {prio}");
+    } else {
+        tracing::warn!(
+            "SCHED_FIFO {prio} refused ({}): the gateway runs under the normal scheduler, and a loaded PC may starve the link into false losses",
+            std::io::Error::last_os_error()
+        );
+    }
+}
+
 /// Loads the site file, runs the gateway until Ctrl-C or SIGTERM.
 pub fn run_file(path: &std::path::Path) -> Result<()> {
     let cfg = SiteConfig::load(path)?;
@@ -593,6 +610,10 @@ pub fn run_file(path: &std::path::Path) -> Result<()> {
     unsafe {
         libc::prctl(libc::PR_SET_TIMERSLACK, 1_000u64);
     }
+    if cfg.priority > 0 {
+        set_fifo(cfg.priority);
+    }
+    // Zenoh's runtime threads start in open() and inherit this thread's policy.
     let mut gw = Gateway::open(cfg)?;
     let r = gw.run(&stop);
     gw.close();

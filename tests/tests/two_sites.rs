@@ -443,6 +443,16 @@ fn link_loss_stops_base_and_arm_and_its_return_moves_nothing() {
         std::thread::sleep(Duration::from_millis(5));
     }
     std::thread::sleep(Duration::from_millis(300));
+    // Still driving to their targets just before the kill (no STOP from a false loss).
+    let target = Mode::Target.code();
+    let b = services::take_newest(&base_sub).expect("base state");
+    let a = services::take_newest(&arm_sub).expect("arm state");
+    assert!(
+        b.mode == target && a.mode == target,
+        "before the kill: base mode {} arm mode {} (a false link loss?)",
+        b.mode,
+        a.mode
+    );
 
     // Kill the off-board gateway; both layers must be in mode STOPPED within the link
     // timeout plus two heartbeat periods, as their own published frames say.
