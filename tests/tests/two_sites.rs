@@ -407,7 +407,7 @@ fn link_loss_stops_base_and_arm_and_its_return_moves_nothing() {
     // A link timeout of 150 ms: timeout + 2 heartbeats (190 ms) is shorter than the 200 ms
     // a target's lease can still run after its last renewal (300 ms lease, renewed every
     // 100 ms), so it is the gateway's STOP that the bound checks, not the lease.
-    let fast = [("timeout_ms = 250", "timeout_ms = 150")];
+    let fast = [("timeout_ms = 500", "timeout_ms = 150")];
     let on_file = s.write("on-loss.toml", ONBOARD_TEMPLATE, &fast);
     let off_file = s.write("off-loss.toml", OFFBOARD_TEMPLATE, &fast);
     let _on_gw = s.gateway(&on_file, ONBOARD_DOMAIN, "on.log");
