@@ -50,5 +50,7 @@ fn documented_layouts_match() {
     check::<PlantTruth>("PlantTruth", &d);
     check::<Request>("Request", &d);
     check::<Report>("Report", &d);
-    assert_eq!(d.len(), 12, "every documented frame is checked");
+    check::<LinkStatus>("LinkStatus", &d);
+    check::<TestImage>("TestImage", &d);
+    assert_eq!(d.len(), 14, "every documented frame is checked");
 }
