@@ -280,6 +280,38 @@ pub struct NavigationParams {
     pub planner_cpu: Option<usize>,
 }
 
+/// The eye-in-hand monochrome CCD camera and the vision's capture positions (paper §5.1,
+/// §6.4, §7.2), in SI units.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraConfig {
+    /// Image width (px).
+    pub width: u32,
+    /// Image height (px).
+    pub height: u32,
+    /// Focal length in pixels (focal length / pixel size; square pixels).
+    pub focal_px: f64,
+    /// Principal point (u, v) (px; integer coordinates are pixel centres).
+    pub principal_point: [f64; 2],
+    /// Origin of the camera frame R_C in the end-effector frame R_E (m).
+    pub mount_xyz: [f64; 3],
+    /// Orientation of R_C in R_E: roll, pitch, yaw about x, y, z (rad), R = Rz·Ry·Rx.
+    pub mount_rpy: [f64; 3],
+    /// Frames per second the camera sends.
+    pub rate_hz: f64,
+    /// Standard deviation of the sensor noise (grey levels of 255).
+    pub noise_grey: f64,
+    /// Binarisation: a pixel brighter than this grey level belongs to an object.
+    pub object_threshold: u8,
+    /// Smallest blob taken for an object (px); smaller ones are noise.
+    pub min_blob_px: u32,
+    /// A frame stamped longer than this before it is used is stale (s).
+    pub max_frame_age: f64,
+    /// The Left capture position of the mission (joints, rad).
+    pub left_q: [f64; ARM_JOINTS],
+    /// The Right capture position of the mission (joints, rad).
+    pub right_q: [f64; ARM_JOINTS],
+}
+
 /// The whole knowledge base of one robot, in SI units.
 #[derive(Debug, Clone, PartialEq)]
 pub struct KnowledgeBase {
@@ -305,6 +337,8 @@ pub struct KnowledgeBase {
     pub safety: SafetyLimits,
     /// Navigation parameters.
     pub navigation: NavigationParams,
+    /// The eye-in-hand camera and the capture positions.
+    pub camera: CameraConfig,
 }
 
 impl KnowledgeBase {
@@ -426,6 +460,7 @@ mod raw {
         arm: Arm,
         safety: Safety,
         navigation: Navigation,
+        camera: Camera,
     }
 
     #[derive(Deserialize)]
@@ -572,6 +607,25 @@ mod raw {
         planner_cpu: Option<usize>,
     }
 
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Camera {
+        width_px: u32,
+        height_px: u32,
+        focal_length_mm: f64,
+        pixel_size_um: f64,
+        principal_point_px: [f64; 2],
+        mount_mm: [f64; 3],
+        mount_rpy_deg: [f64; 3],
+        rate_hz: f64,
+        noise_grey: f64,
+        object_threshold_grey: u8,
+        min_blob_px: u32,
+        max_frame_age_ms: f64,
+        left_q_deg: [f64; ARM_JOINTS],
+        right_q_deg: [f64; ARM_JOINTS],
+    }
+
     fn agent(v: &mut Validator<'_>, name: &str, a: Agent, realtime: bool) -> AgentConfig {
         if realtime {
             match a.rate_hz {
@@ -636,6 +690,93 @@ mod raw {
                 a.priority = Some(p);
                 a.priority_source = super::PrioritySource::RateMonotonic;
             }
+        }
+    }
+
+    /// `[camera]`: sizes within a [`CameraFrame`](crate::frames::CameraFrame), the capture
+    /// positions within the joint limits and apart.
+    fn camera(v: &mut Validator<'_>, c: Camera, arm: &ArmConfig) -> super::CameraConfig {
+        use crate::frames::{CAMERA_MAX_HEIGHT, CAMERA_MAX_WIDTH};
+        if c.width_px < 16 || c.width_px as usize > CAMERA_MAX_WIDTH {
+            v.fail(
+                "camera.width_px",
+                format!("{} px: must be 16..={CAMERA_MAX_WIDTH}", c.width_px),
+            );
+        }
+        if c.height_px < 16 || c.height_px as usize > CAMERA_MAX_HEIGHT {
+            v.fail(
+                "camera.height_px",
+                format!("{} px: must be 16..={CAMERA_MAX_HEIGHT}", c.height_px),
+            );
+        }
+        let f_mm = v.positive("camera.focal_length_mm", c.focal_length_mm, 1000.0);
+        let px_um = v.positive("camera.pixel_size_um", c.pixel_size_um, 1000.0);
+        let focal_px = f_mm * 1e3 / px_um;
+        let pp = c.principal_point_px;
+        v.range(
+            "camera.principal_point_px[0]",
+            pp[0],
+            0.0,
+            f64::from(c.width_px),
+        );
+        v.range(
+            "camera.principal_point_px[1]",
+            pp[1],
+            0.0,
+            f64::from(c.height_px),
+        );
+        let mut mount_xyz = [0.0; 3];
+        let mut mount_rpy = [0.0; 3];
+        for k in 0..3 {
+            mount_xyz[k] = v.range(
+                &format!("camera.mount_mm[{k}]"),
+                c.mount_mm[k],
+                -1000.0,
+                1000.0,
+            ) * MM;
+            mount_rpy[k] = v.range(
+                &format!("camera.mount_rpy_deg[{k}]"),
+                c.mount_rpy_deg[k],
+                -360.0,
+                360.0,
+            ) * DEG;
+        }
+        let mut capture = |key: &str, q_deg: [f64; ARM_JOINTS]| {
+            let mut q = [0.0; ARM_JOINTS];
+            for k in 0..ARM_JOINTS {
+                q[k] = q_deg[k] * DEG;
+                if !q[k].is_finite() || q[k] < arm.q_min[k] || q[k] > arm.q_max[k] {
+                    v.fail(
+                        format!("camera.{key}[{k}]"),
+                        format!("{} deg is outside the limits of joint {}", q_deg[k], k + 1),
+                    );
+                }
+            }
+            q
+        };
+        let left_q = capture("left_q_deg", c.left_q_deg);
+        let right_q = capture("right_q_deg", c.right_q_deg);
+        if left_q == right_q {
+            v.fail(
+                "camera.right_q_deg",
+                "the Right capture position equals the Left one: 3D extraction needs two views",
+            );
+        }
+        super::CameraConfig {
+            width: c.width_px,
+            height: c.height_px,
+            focal_px,
+            principal_point: pp,
+            mount_xyz,
+            mount_rpy,
+            rate_hz: v.positive("camera.rate_hz", c.rate_hz, 200.0),
+            noise_grey: v.range("camera.noise_grey", c.noise_grey, 0.0, 100.0),
+            object_threshold: c.object_threshold_grey,
+            min_blob_px: c.min_blob_px,
+            max_frame_age: v.positive("camera.max_frame_age_ms", c.max_frame_age_ms, 60_000.0)
+                * 1e-3,
+            left_q,
+            right_q,
         }
     }
 
@@ -973,6 +1114,8 @@ mod raw {
                 );
             }
 
+            let camera = camera(v, self.camera, &arm);
+
             KnowledgeBase {
                 source: v.file.to_owned(),
                 robot_id: r.id,
@@ -985,6 +1128,7 @@ mod raw {
                 arm,
                 safety,
                 navigation,
+                camera,
             }
         }
     }
@@ -1086,5 +1230,31 @@ mod tests {
         assert_eq!(parse(&text).unwrap_err().key, "base.sonar.sensors");
         let text = EMBEDDED_ROBUTER.replace("joint = 6", "theta_deg = 0");
         assert_eq!(parse(&text).unwrap_err().key, "arm.mdh");
+    }
+
+    #[test]
+    fn camera_section_in_si_and_checked() {
+        let kb = KnowledgeBase::embedded();
+        let c = &kb.camera;
+        assert_eq!((c.width, c.height), (640, 480));
+        assert!((c.focal_px - 4.8e3 / 7.4).abs() < 1e-9);
+        assert!((c.mount_xyz[1] - 0.060).abs() < 1e-12);
+        assert!((c.left_q[0] - 12f64.to_radians()).abs() < 1e-12);
+        let text = EMBEDDED_ROBUTER.replace("width_px = 640", "width_px = 1024");
+        assert_eq!(parse(&text).unwrap_err().key, "camera.width_px");
+        let text = EMBEDDED_ROBUTER.replace(
+            "left_q_deg = [12, 80, 30, 0, -70, 0]",
+            "left_q_deg = [12, 80, 30, 0, 60, 0]",
+        );
+        let e = parse(&text).unwrap_err();
+        assert_eq!(e.key, "camera.left_q_deg[4]", "{e}");
+        assert!(e.reason.contains("joint 5"), "{e}");
+        let text = EMBEDDED_ROBUTER.replace(
+            "right_q_deg = [-12, 80, 30, 0, -70, 0]",
+            "right_q_deg = [12, 80, 30, 0, -70, 0]",
+        );
+        assert_eq!(parse(&text).unwrap_err().key, "camera.right_q_deg");
+        let text = EMBEDDED_ROBUTER.replace("rate_hz = 10\n", "rate_hz = 0\n");
+        assert_eq!(parse(&text).unwrap_err().key, "camera.rate_hz");
     }
 }

@@ -458,3 +458,58 @@ pub struct Report {
     /// Time from acceptance to the report (s).
     pub elapsed: f64,
 }
+
+/// Largest image width of a [`CameraFrame`] (px).
+pub const CAMERA_MAX_WIDTH: usize = 640;
+/// Largest image height of a [`CameraFrame`] (px).
+pub const CAMERA_MAX_HEIGHT: usize = 480;
+/// Capacity of a [`CameraFrame`]'s pixel array (bytes, one per pixel).
+pub const CAMERA_MAX_PIXELS: usize = CAMERA_MAX_WIDTH * CAMERA_MAX_HEIGHT;
+
+/// Bits of [`CameraFrame::flags`].
+pub mod camera_flag {
+    /// A joint moved faster than the rest threshold during the exposure: the pose of
+    /// the camera is not certain, and the frame should not be used for 3D extraction.
+    pub const ARM_MOVING: u32 = 1 << 0;
+    /// The base moved during the exposure.
+    pub const BASE_MOVING: u32 = 1 << 1;
+}
+
+/// One image of the monochrome eye-in-hand CCD (paper §5.1) with the state it was taken
+/// at. Written in place into the loaned sample by the camera (no copy of the image).
+///
+/// Pixel (u, v) is `pixels[v * width + u]`, a grey level 0..=255; integer coordinates are
+/// pixel centres, u to the right, v down (the camera frame's x_C and y_C).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("RobuterCameraFrame")]
+pub struct CameraFrame {
+    /// Common header; `stamp_ns` is the middle of the exposure.
+    pub header: Header,
+    /// Joint positions at capture (rad), from the joint encoders.
+    pub q: [f64; ARM_JOINTS],
+    /// Base pose at capture (m, m, rad) in R_A: the plant's in simulation, the odometry's
+    /// on the robot.
+    pub base_pose: [f64; 3],
+    /// Image width (px), at most [`CAMERA_MAX_WIDTH`].
+    pub width: u32,
+    /// Image height (px), at most [`CAMERA_MAX_HEIGHT`].
+    pub height: u32,
+    /// Status bits (see [`camera_flag`]).
+    pub flags: u32,
+    /// Reserved, 0.
+    pub _reserved: u32,
+    /// Grey levels, row-major, `width × height` of them used.
+    pub pixels: [u8; CAMERA_MAX_PIXELS],
+}
+
+impl CameraFrame {
+    /// The used pixels (`width × height`, row-major); empty when the size is out of range.
+    pub fn image(&self) -> &[u8] {
+        let n = self.width as usize * self.height as usize;
+        if self.width as usize > CAMERA_MAX_WIDTH || self.height as usize > CAMERA_MAX_HEIGHT {
+            return &[];
+        }
+        &self.pixels[..n]
+    }
+}

@@ -5,6 +5,7 @@
 //! base (one TOML file per robot, validated and converted to SI on load).
 #![warn(missing_docs)]
 
+pub mod camera;
 pub mod can;
 pub mod config;
 pub mod cycle;

@@ -4,6 +4,7 @@
 //! keeps several robots, and parallel tests, apart. Each topic fixes its frame type and its
 //! queue settings, so every process opens the service with the same parameters.
 
+use crate::frames::CameraFrame;
 use crate::frames::{
     AgentStatus, ArmCommand, ArmState, BaseCommand, BaseState, LaserScan, PlantTruth, Report,
     Request, SimCanFrame, SonarRing,
@@ -105,6 +106,10 @@ topic!(/// Sim plant → tests and console: ground truth.
     PlantTruthTopic, PlantTruth, "plant/truth");
 topic!(/// The simulated CAN bus `can0`: every node publishes and subscribes (a broadcast bus).
     SimCanTopic, SimCanFrame, "can/can0", HISTORY = 0, BUFFER = 512, PUBLISHERS = 8, SUBSCRIBERS = 8);
+
+topic!(/// Camera (sim plant or acquisition card) → PLARA, console: eye-in-hand images, the
+    /// newest wins. 307 kB samples: few publishers, subscribers and buffered samples.
+    CameraTopic, CameraFrame, "camera/image", HISTORY = 1, BUFFER = 2, PUBLISHERS = 2, SUBSCRIBERS = 4);
 
 /// The full service name of a topic for a robot: `robuter/<robot>/<path>`.
 pub fn service_name<T: Topic>(robot: &str) -> String {

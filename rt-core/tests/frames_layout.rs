@@ -50,5 +50,6 @@ fn documented_layouts_match() {
     check::<PlantTruth>("PlantTruth", &d);
     check::<Request>("Request", &d);
     check::<Report>("Report", &d);
-    assert_eq!(d.len(), 12, "every documented frame is checked");
+    check::<CameraFrame>("CameraFrame", &d);
+    assert_eq!(d.len(), 13, "every documented frame is checked");
 }
