@@ -18,6 +18,7 @@
 
 pub mod arm;
 pub mod base;
+pub mod camera;
 pub mod cards;
 pub mod cli;
 pub mod geometry;

@@ -7,18 +7,26 @@
 //! plant time follows `CLOCK_MONOTONIC`; frame stamps are `CLOCK_MONOTONIC`. The laser
 //! scan goes out on `LaserTopic` at the laser's rate and the truth on `PlantTruthTopic` at
 //! [`TRUTH_RATE_HZ`]. The loop stops when the stop flag is set (Ctrl-C, SIGTERM).
+//!
+//! The eye-in-hand camera renders beside the loop, in a thread of normal priority (a frame
+//! costs milliseconds, far more than a plant cycle): each cycle hands it the true base
+//! pose and joints through a wait-free triple buffer, and at `camera.rate_hz` it renders
+//! the newest state straight into a loaned sample of `CameraTopic` and sends it.
 
+use crate::camera::{Camera, Capture};
 use crate::plant::{Plant, PlantOptions};
 use crate::world::World;
 use rt_core::can::sim::SimCanBus;
 use rt_core::config::KnowledgeBase;
 use rt_core::cycle::{RtSettings, RunReport, spawn_rt};
 use rt_core::frames::agent;
+use rt_core::frames::{ARM_JOINTS, Header, camera_flag};
 use rt_core::frames::{LaserScan, PlantTruth};
-use rt_core::services::{self, LaserTopic, PlantTruthTopic, Pub, ServiceError};
+use rt_core::odometry::Pose2;
+use rt_core::services::{self, CameraTopic, LaserTopic, PlantTruthTopic, Pub, ServiceError};
 use rt_core::stats::CycleStats;
 use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, Ordering};
 use thiserror::Error;
 
 /// Rate of the ground-truth publication (Hz).
@@ -68,6 +76,19 @@ impl RunConfig {
     }
 }
 
+/// The state the plant loop hands the camera thread each cycle.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+struct CameraState {
+    /// `CLOCK_MONOTONIC` time of the state (ns); 0 before the first cycle.
+    stamp_ns: u64,
+    pose: Pose2,
+    q: [f64; ARM_JOINTS],
+    capture: Capture,
+}
+
+/// Joints faster than this (rad/s) mark a frame ARM_MOVING.
+pub const CAMERA_REST_QD: f64 = 1e-3;
+
 /// The loop body: the plant and its ports.
 struct Body {
     plant: Plant,
@@ -78,6 +99,7 @@ struct Body {
     truth_period_ns: u64,
     next_truth_ns: u64,
     publish_errors: u64,
+    camera: triple_buffer::Input<CameraState>,
     // The node must outlive its ports: dropped last.
     _node: iceoryx2::node::Node<services::Ipc>,
 }
@@ -96,6 +118,25 @@ impl rt_core::cycle::CycleBody for Body {
         if ev.new_scan && services::publish(&self.laser, *self.plant.scan()).is_err() {
             self.publish_errors += 1;
         }
+        let (pose, base) = (self.plant.pose(), self.plant.base());
+        let qd = self.plant.arm().qd();
+        let mut flags = 0;
+        if qd.iter().any(|v| v.abs() > CAMERA_REST_QD) {
+            flags |= camera_flag::ARM_MOVING;
+        }
+        if base.wheel_speeds().iter().any(|w| w.abs() > 1e-2) {
+            flags |= camera_flag::BASE_MOVING;
+        }
+        self.camera.write(CameraState {
+            stamp_ns: now_ns,
+            pose,
+            q: self.plant.arm().q(),
+            capture: Capture {
+                q: self.plant.arm().measured(),
+                base_pose: [pose.x, pose.y, pose.theta],
+                flags,
+            },
+        });
         if now_ns >= self.next_truth_ns {
             self.next_truth_ns = now_ns + self.truth_period_ns;
             if services::publish(&self.truth, self.plant.truth()).is_err() {
@@ -126,6 +167,16 @@ pub fn run(
     }
     settings.max_cycles = cfg.max_cycles;
     let stats = Arc::new(CycleStats::new());
+    let (camera_in, camera_out) = triple_buffer::triple_buffer(&CameraState::default());
+    let camera_stop = Arc::new(AtomicBool::new(false));
+    let camera = {
+        let (kb, world, cfg) = (kb.clone(), world.clone(), cfg.clone());
+        let (stop, camera_stop) = (stop.clone(), camera_stop.clone());
+        std::thread::Builder::new()
+            .name("sim-camera".into())
+            .spawn(move || camera_loop(&kb, &world, &cfg, camera_out, &stop, &camera_stop))
+            .map_err(RunError::Spawn)?
+    };
     let (kb, world, cfg) = (kb.clone(), world.clone(), cfg.clone());
     let handle = spawn_rt(
         "sim-plant",
@@ -147,10 +198,60 @@ pub fn run(
                 truth_period_ns: (1e9 / TRUTH_RATE_HZ) as u64,
                 next_truth_ns: 0,
                 publish_errors: 0,
+                camera: camera_in,
                 _node: node,
             })
         },
     )
     .map_err(RunError::Spawn)?;
-    handle.join().map_err(|_| RunError::Panicked)?
+    let report = handle.join().map_err(|_| RunError::Panicked)?;
+    camera_stop.store(true, Ordering::Relaxed);
+    let camera = camera.join().map_err(|_| RunError::Panicked)?;
+    let report = report?;
+    camera?;
+    Ok(report)
+}
+
+/// The camera thread: at `camera.rate_hz`, the newest plant state rendered in place into a
+/// loaned `CameraTopic` sample and sent; until `stop` or `camera_stop` is set.
+fn camera_loop(
+    kb: &KnowledgeBase,
+    world: &World,
+    cfg: &RunConfig,
+    mut state: triple_buffer::Output<CameraState>,
+    stop: &AtomicBool,
+    camera_stop: &AtomicBool,
+) -> Result<(), RunError> {
+    let node = services::node(&format!("sim-camera-{}", cfg.robot))?;
+    let publisher = services::publisher::<CameraTopic>(&node, &cfg.robot)?;
+    let mut camera = Camera::new(kb, world, cfg.seed);
+    let period = std::time::Duration::from_secs_f64(1.0 / kb.camera.rate_hz);
+    let mut next = std::time::Instant::now();
+    let mut seq = 0;
+    let mut last_stamp = 0;
+    while !stop.load(Ordering::Relaxed) && !camera_stop.load(Ordering::Relaxed) {
+        next += period;
+        let s = *state.read();
+        if s.stamp_ns != 0 && s.stamp_ns != last_stamp {
+            last_stamp = s.stamp_ns;
+            match publisher.loan_uninit() {
+                Ok(mut sample) => {
+                    seq += 1;
+                    let header = Header::new(agent::SIM_PLANT, seq, s.stamp_ns);
+                    camera.render_frame(sample.payload_mut(), header, s.pose, &s.q, s.capture);
+                    // SAFETY: render_frame wrote every field and every pixel of the frame.
+                    let sample = unsafe { sample.assume_init() };
+                    let _ = sample.send();
+                }
+                Err(e) => tracing::warn!("camera: cannot loan a frame: {e:?}"),
+            }
+        }
+        let now = std::time::Instant::now();
+        if next > now {
+            std::thread::sleep(next - now);
+        } else {
+            next = now;
+        }
+    }
+    Ok(())
 }

@@ -14,7 +14,7 @@ use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
 /// The worlds shipped with the simulator: (name, TOML text).
-pub const EMBEDDED_WORLDS: [(&str, &str); 3] = [
+pub const EMBEDDED_WORLDS: [(&str, &str); 5] = [
     ("open_floor", include_str!("../../worlds/open_floor.toml")),
     (
         "corridor_box",
@@ -24,6 +24,8 @@ pub const EMBEDDED_WORLDS: [(&str, &str); 3] = [
         "cluttered_room",
         include_str!("../../worlds/cluttered_room.toml"),
     ),
+    ("table_near", include_str!("../../worlds/table_near.toml")),
+    ("table_far", include_str!("../../worlds/table_far.toml")),
 ];
 
 /// Largest number of walls, boxes and solid objects together.
