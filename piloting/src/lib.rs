@@ -7,6 +7,7 @@
 //! [`placement`] is PLMRA's base placement: a New Position from which the arm reaches a target.
 //! [`plmra`] and [`plara`] are the two agents, serving their requests with the request
 //! protocol of `rt_core::requests`;
+//! [`vision`] is PLARA's vision: image capturing and processing, 2D and 3D extraction.
 //! [`run`] is the `piloting` process that hosts one or both.
 #![warn(missing_docs)]
 
@@ -16,3 +17,4 @@ pub mod placement;
 pub mod plara;
 pub mod plmra;
 pub mod run;
+pub mod vision;
