@@ -12,6 +12,16 @@
 //! - MOVE_GRIPPER_POSE(T): the 6-D IKM, nearest solution; outside the workspace as above
 //!   (the base is placed for the pose's position, then the 6-D IKM is tried again).
 //! - MOVE_JOINTS(q), GRIPPER_OPEN, GRIPPER_CLOSE, CANCEL(id).
+//! - LOCATE(k) (§7.2, Fig. 9): Move Gripper(Left Position) (the knowledge base's joints),
+//!   once at rest capture a frame taken there, then the same at Right; 2D and 3D
+//!   extraction ([`vision`](crate::vision)). The located points go out on `plara/objects`
+//!   (a [`LocatedObjects`] frame), then the report: DONE with object k (k = 0: the first,
+//!   by u in the Left image) as result `[x, y, z, σ, located, one-image-only]` in the
+//!   request's frame and σ as its error; ABORTED NO_OBJECT when nothing (or no k-th object)
+//!   is found in both images. Without a fresh camera frame the request is REJECTED
+//!   CAMERA_SILENT before anything moves; when no frame taken at rest at a capture pose
+//!   comes within [`CAPTURE_TIMEOUT_NS`] it ends ABORTED (CAMERA_SILENT or
+//!   FRAME_BEFORE_POSE) with the arm at rest there.
 //!
 //! Points and poses in R_B or R_M are relative to the base pose when the request is
 //! accepted: they are turned into R_A once, so a base move keeps the same target.
@@ -21,12 +31,15 @@
 //! [`SETTLE_TIME_NS`] passed (detail INACCURATE if still farther). The result is O_E in the
 //! request's frame and the error its distance from the target.
 
+use crate::vision::{self, Blob, CaptureError};
 use iceoryx2::node::Node;
 use nalgebra::{Matrix4, Vector3, Vector4};
+use rt_core::camera::View;
 use rt_core::config::KnowledgeBase;
 use rt_core::cycle::now_ns;
 use rt_core::frames::{
-    ARM_JOINTS, ArmCommand, ArmState, BaseState, Header, Report, Request, gripper, request_option,
+    ARM_JOINTS, ArmCommand, ArmState, BaseState, CameraFrame, Header, LocatedObjects, LocatedPoint,
+    Report, Request, VISION_MAX_OBJECTS, gripper, request_option,
 };
 use rt_core::kinematics::ik::IkError;
 use rt_core::kinematics::{Ulm, frame_in_absolute, manipulator_transform, position, rigid_inverse};
@@ -40,6 +53,11 @@ use rt_core::services::{
     PlaraRequestTopic, PlaraStatusTopic, PlmraReportTopic, PlmraRequestTopic, PlmraStatusTopic,
     Pub, Sub,
 };
+use rt_core::services::{CameraTopic, LocatedObjectsTopic};
+
+/// LOCATE: once the arm is at rest at a capture position, a frame taken there must come
+/// within this long (ns).
+pub const CAPTURE_TIMEOUT_NS: u64 = 1_500_000_000;
 
 /// A gripper move is DONE when O_E is this close to the target (m).
 pub const POSITION_TOLERANCE: f64 = 1e-3;
@@ -76,6 +94,9 @@ enum Phase {
     },
     /// The gripper opens or closes to `want`.
     Gripper { want: u32, last_sent_ns: u64 },
+    /// LOCATE: the arm is at rest at a capture position since `settled_ns`; waiting for a
+    /// frame taken there.
+    Capture { settled_ns: u64 },
 }
 
 /// The goal of the running request, in R_A where it is Cartesian.
@@ -89,6 +110,16 @@ enum Goal {
     Joints([f64; ARM_JOINTS]),
     /// The gripper open or closed.
     Gripper,
+    /// LOCATE object `which` (0: all, report the first): capturing at `side`.
+    Locate { which: u32, side: vision::Side },
+}
+
+/// The joints of a capture position.
+fn capture_q(kb: &KnowledgeBase, side: vision::Side) -> [f64; ARM_JOINTS] {
+    match side {
+        vision::Side::Left => kb.camera.left_q,
+        vision::Side::Right => kb.camera.right_q,
+    }
 }
 
 /// The running request.
@@ -102,6 +133,8 @@ struct Job {
     phase: Phase,
     base_moved: bool,
     corrections: u32,
+    /// LOCATE: the Left view and its forms, once captured.
+    left: Option<(View, Vec<Blob>)>,
 }
 
 /// The PLARA agent with its ports.
@@ -114,6 +147,10 @@ pub struct Plara {
     base_state: Sub<BaseState>,
     arm_cmd: Pub<ArmCommand>,
     arm_report: Sub<Report>,
+    camera: Sub<CameraFrame>,
+    objects: Pub<LocatedObjects>,
+    /// `stamp_ns` of the newest camera frame, and when it was received.
+    camera_seen: Option<(u64, u64)>,
     ids: IdSource,
     seq: u64,
     steps: u64,
@@ -140,6 +177,9 @@ impl Plara {
             base_state: services::subscriber::<BaseStateTopic>(node, robot)?,
             arm_cmd: services::publisher::<ArmCommandTopic>(node, robot)?,
             arm_report: services::subscriber::<ArmReportTopic>(node, robot)?,
+            camera: services::subscriber::<CameraTopic>(node, robot)?,
+            objects: services::publisher::<LocatedObjectsTopic>(node, robot)?,
+            camera_seen: None,
             ids: IdSource::new(),
             seq: 0,
             steps: 0,
@@ -195,6 +235,14 @@ impl Plara {
             self.base = Some((s, now));
         }
         self.plmra.poll(now);
+        if !matches!(
+            self.job.as_ref().map(|j| j.phase),
+            Some(Phase::Capture { .. })
+        ) {
+            // Frames are only looked at while capturing; otherwise they are dropped in
+            // shared memory (never copied), noting that the camera sends.
+            let _ = self.newest_frame(now);
+        }
         while let Some(req) = self.server.next_request() {
             self.request(now, req);
         }
@@ -250,6 +298,13 @@ impl Plara {
             Goal::Point(p) => self.cartesian_result(job, &p),
             Goal::Pose(t) => self.cartesian_result(job, &position(&t)),
             Goal::Gripper => ([f64::from(a.gripper), 0.0, 0.0, 0.0, 0.0, 0.0], 0.0),
+            Goal::Locate { side, .. } => {
+                let q = capture_q(&self.kb, side);
+                let e = (0..ARM_JOINTS)
+                    .map(|k| (a.q[k] - q[k]).abs())
+                    .fold(0.0, f64::max);
+                (a.q, e)
+            }
         }
     }
 
@@ -270,7 +325,8 @@ impl Plara {
             | RequestKind::MoveJoints
             | RequestKind::GripperOpen
             | RequestKind::GripperClose
-            | RequestKind::Cancel => Ok((kind, frame)),
+            | RequestKind::Cancel
+            | RequestKind::Locate => Ok((kind, frame)),
             _ => Err(Detail::UnknownKind),
         });
         let (kind, frame) = match checked {
@@ -294,6 +350,9 @@ impl Plara {
         if !self.arm_present(now) {
             return self.refuse(now, &req, Outcome::Rejected, Detail::PeerMissing);
         }
+        if kind == RequestKind::Locate && !self.camera_fresh(now) {
+            return self.refuse(now, &req, Outcome::Rejected, Detail::CameraSilent);
+        }
         let to_absolute = frame_in_absolute(&self.kb.base, &self.kb.arm, frame, self.base_pose());
         let goal = match self.goal(&req, &to_absolute) {
             Ok(g) => g,
@@ -314,6 +373,7 @@ impl Plara {
             },
             base_moved: false,
             corrections: 0,
+            left: None,
         };
         match goal {
             Goal::Gripper => {
@@ -347,6 +407,16 @@ impl Plara {
                 }
                 Goal::Pose(to_a * t)
             }
+            Ok(RequestKind::Locate) => {
+                let k = req.target[0];
+                if k < 0.0 || k.fract() != 0.0 || k > VISION_MAX_OBJECTS as f64 {
+                    return Err(Detail::OutOfRange);
+                }
+                Goal::Locate {
+                    which: k as u32,
+                    side: vision::Side::Left,
+                }
+            }
             Ok(RequestKind::MoveJoints) => {
                 let mut q = [0.0; ARM_JOINTS];
                 q.copy_from_slice(&req.target[..ARM_JOINTS]);
@@ -377,6 +447,7 @@ impl Plara {
                 .ulm
                 .ikm(&(m_t_a * t_a), &q_now)
                 .and_then(|s| s.first().copied().ok_or(IkError::OutOfReach)),
+            Goal::Locate { side, .. } => Ok(capture_q(&self.kb, side)),
             Goal::Gripper => unreachable!("gripper jobs are not planned"),
         };
         match solved {
@@ -448,7 +519,7 @@ impl Plara {
     fn stop_job(&mut self, now: u64, job: &Job) {
         match job.phase {
             Phase::Arm { .. } | Phase::Gripper { .. } => self.send_arm(now, ArmCmdKind::Stop),
-            Phase::BaseSettle { .. } => {}
+            Phase::BaseSettle { .. } | Phase::Capture { .. } => {}
             Phase::Base { id } => {
                 self.seq += 1;
                 let mut target = [0.0; 16];
@@ -498,9 +569,24 @@ impl Plara {
                 if let Some(since) = *settle_since {
                     let (_, error) = self.result(&job);
                     let tolerance = match job.goal {
-                        Goal::Joints(_) => rt_core::requests::ARM_REACHED_TOLERANCE,
+                        Goal::Joints(_) | Goal::Locate { .. } => {
+                            rt_core::requests::ARM_REACHED_TOLERANCE
+                        }
                         _ => POSITION_TOLERANCE,
                     };
+                    let still = self
+                        .arm_state()
+                        .is_some_and(|a| a.qd.iter().all(|v| v.abs() < 1e-3));
+                    if matches!(job.goal, Goal::Locate { .. }) {
+                        if (error <= tolerance && still)
+                            || now.saturating_sub(since) > SETTLE_TIME_NS
+                        {
+                            // At rest at the capture position: from now on a frame counts.
+                            job.phase = Phase::Capture { settled_ns: now };
+                        }
+                        self.job = Some(job);
+                        return;
+                    }
                     if error <= tolerance {
                         return self.end(now, &job, Outcome::Done, Detail::None);
                     }
@@ -570,6 +656,10 @@ impl Plara {
                     return self.plan(now, job);
                 }
             }
+            Phase::Capture { settled_ns } => {
+                let settled_ns = *settled_ns;
+                return self.capture(now, job, settled_ns, overdue);
+            }
             Phase::Gripper { want, last_sent_ns } => {
                 let state = self.arm_state().map_or(gripper::UNKNOWN, |a| a.gripper);
                 if state == *want {
@@ -601,5 +691,153 @@ pub fn ik_failure(e: IkError) -> (Outcome, Detail) {
         IkError::NotRigid => (Outcome::Rejected, Detail::NotRigid),
         IkError::OutOfReach => (Outcome::Unreachable, Detail::OutOfReach),
         IkError::OutsideJointLimits => (Outcome::Limit, Detail::OutOfRange),
+    }
+}
+
+/// LOCATE: Image Capturing at the capture positions and the end of the request.
+impl Plara {
+    /// The newest camera frame waiting (older ones are released unread), held in shared
+    /// memory; notes that the camera sends.
+    fn newest_frame(&mut self, now: u64) -> Option<iceoryx2::sample::Sample<Ipc, CameraFrame, ()>> {
+        let mut newest = None;
+        while let Ok(Some(sample)) = self.camera.receive() {
+            self.camera_seen = Some((sample.payload().header.stamp_ns, now));
+            newest = Some(sample);
+        }
+        newest
+    }
+
+    /// Whether a camera frame came recently enough to be usable.
+    fn camera_fresh(&self, now: u64) -> bool {
+        let max_ns = (self.kb.camera.max_frame_age * 1e9) as u64;
+        self.camera_seen
+            .is_some_and(|(stamp, _)| now.saturating_sub(stamp) <= max_ns)
+    }
+
+    /// Phase CAPTURE: takes the newest frame if it was taken at rest at the capture
+    /// position; the Left image leads to the Right position, the Right one to 3D.
+    fn capture(&mut self, now: u64, mut job: Job, settled_ns: u64, overdue: bool) {
+        let Goal::Locate { which, side } = job.goal else {
+            return self.end(now, &job, Outcome::Aborted, Detail::OutOfRange);
+        };
+        let q = capture_q(&self.kb, side);
+        let mut why = CaptureError::NoFrame;
+        if let Some(sample) = self.newest_frame(now) {
+            let frame = sample.payload();
+            match vision::check_frame(&self.kb, frame, &q, settled_ns, now) {
+                Ok(()) => {
+                    let view = vision::frame_view(&self.kb, frame);
+                    let blobs = vision::process(&self.kb, frame.image(), frame.width, frame.height);
+                    drop(sample);
+                    tracing::info!(
+                        "PLARA: LOCATE {side:?} image: {} form(s) at {:?}",
+                        blobs.len(),
+                        blobs
+                            .iter()
+                            .map(|b| (b.u.round(), b.v.round()))
+                            .collect::<Vec<_>>()
+                    );
+                    return match side {
+                        vision::Side::Left => {
+                            job.left = Some((view, blobs));
+                            job.goal = Goal::Locate {
+                                which,
+                                side: vision::Side::Right,
+                            };
+                            self.plan(now, job)
+                        }
+                        vision::Side::Right => self.finish_locate(now, job, which, view, blobs),
+                    };
+                }
+                Err(e) => why = e,
+            }
+        } else if self.camera_fresh(now) {
+            why = CaptureError::BeforePose;
+        }
+        if overdue {
+            return self.end(now, &job, Outcome::Timeout, Detail::Deadline);
+        }
+        if now.saturating_sub(settled_ns) > CAPTURE_TIMEOUT_NS {
+            let detail = match why {
+                CaptureError::NoFrame | CaptureError::TooOld => Detail::CameraSilent,
+                _ => Detail::FrameBeforePose,
+            };
+            tracing::warn!("PLARA: LOCATE at {side:?}: {why}");
+            return self.end(now, &job, Outcome::Aborted, detail);
+        }
+        self.job = Some(job);
+    }
+
+    /// 3D Extraction from the two captures; publishes the points, then the one report.
+    fn finish_locate(&mut self, now: u64, job: Job, which: u32, right: View, rb: Vec<Blob>) {
+        let Some((left, lb)) = job.left.as_ref() else {
+            return self.end(now, &job, Outcome::Aborted, Detail::NoObject);
+        };
+        let mut found = vision::locate((left, lb), (&right, &rb));
+        found.located.sort_by(|a, b| a.left.u.total_cmp(&b.left.u));
+        let mut objects = LocatedObjects {
+            header: Header::new(self.sender(), 0, now),
+            request_id: job.req.id,
+            count: found.located.len().min(VISION_MAX_OBJECTS) as u32,
+            left_only: found
+                .single
+                .iter()
+                .filter(|(s, _)| *s == vision::Side::Left)
+                .count() as u32,
+            right_only: found
+                .single
+                .iter()
+                .filter(|(s, _)| *s == vision::Side::Right)
+                .count() as u32,
+            ..LocatedObjects::default()
+        };
+        for (slot, l) in objects.objects.iter_mut().zip(&found.located) {
+            *slot = LocatedPoint {
+                position: [l.position.x, l.position.y, l.position.z],
+                uncertainty: l.uncertainty,
+                left_uv: [l.left.u, l.left.v],
+                right_uv: [l.right.u, l.right.v],
+                grey: l.left.grey,
+                reprojection_px: l.reprojection_px,
+            };
+        }
+        self.seq += 1;
+        objects.header.seq = self.seq;
+        let _ = services::publish(&self.objects, objects);
+        let elapsed = now.saturating_sub(job.accepted_ns) as f64 * 1e-9;
+        let index = which.saturating_sub(1) as usize;
+        let single = (objects.left_only + objects.right_only) as f64;
+        let r = match found.located.get(index) {
+            Some(l) => {
+                let p = l.position;
+                let o = (rigid_inverse(&job.to_absolute) * Vector4::new(p.x, p.y, p.z, 1.0)).xyz();
+                let result = [o.x, o.y, o.z, l.uncertainty, objects.count as f64, single];
+                report_for(
+                    &job.req,
+                    Outcome::Done,
+                    Detail::None,
+                    result,
+                    l.uncertainty,
+                    elapsed,
+                )
+            }
+            None => {
+                let result = [0.0, 0.0, 0.0, 0.0, objects.count as f64, single];
+                report_for(
+                    &job.req,
+                    Outcome::Aborted,
+                    Detail::NoObject,
+                    result,
+                    f64::NAN,
+                    elapsed,
+                )
+            }
+        };
+        tracing::info!(
+            "PLARA: LOCATE: {} object(s) in both images, {} in one only",
+            objects.count,
+            single
+        );
+        self.server.report(now, r);
     }
 }

@@ -126,6 +126,21 @@ pub enum Cmd {
         #[arg(long, default_value_t = 120.0)]
         timeout: f64,
     },
+    /// LOCATE (paper §7.2): PLARA moves the gripper to the Left and Right capture
+    /// positions, captures, and reports the objects' 3D points in R_A with their
+    /// uncertainty; with `--world`, next to the world's truth.
+    Locate {
+        /// Object k to report (by u in the Left image, from 1); 0 reports every object.
+        #[arg(default_value_t = 0)]
+        object: u32,
+        /// The world the sim plant runs (a shipped name or a file), to print its objects'
+        /// true positions next to the result.
+        #[arg(long)]
+        world: Option<String>,
+        /// Deadline (s from now).
+        #[arg(long, default_value_t = 60.0)]
+        timeout: f64,
+    },
     /// Open or close the gripper.
     Gripper {
         /// `open` or `close`.
@@ -257,6 +272,19 @@ pub fn main_with_args(args: Vec<OsString>) -> Result<()> {
             )?;
             done(&r, "base placement")
         }
+        Cmd::Locate {
+            object,
+            world,
+            timeout,
+        } => {
+            let truth = world
+                .as_deref()
+                .map(sim_plant::World::resolve)
+                .transpose()
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            let mut c = Console::open(&robot)?;
+            locate(&mut c, &robot, object, truth.as_ref(), timeout)
+        }
         Cmd::Gripper { action } => {
             let kind = match action.as_str() {
                 "open" => ArmCmdKind::GripperOpen.code(),
@@ -331,6 +359,92 @@ fn move_gripper(
             }
         },
     )
+}
+
+/// Sends LOCATE(k) to PLARA, follows the arm, and prints the located objects (and the
+/// world's truth when known).
+fn locate(
+    c: &mut Console,
+    robot: &str,
+    object: u32,
+    world: Option<&sim_plant::World>,
+    timeout: f64,
+) -> Result<()> {
+    use rt_core::services::{self, LocatedObjectsTopic};
+    let node = services::node(&format!("robot-locate-{}", std::process::id()))?;
+    let objects = services::subscriber::<LocatedObjectsTopic>(&node, robot)?;
+    let mut target = [0.0; 16];
+    target[0] = f64::from(object);
+    let req = Request {
+        kind: RequestKind::Locate.code(),
+        frame: FrameRef::Absolute.code(),
+        target,
+        ..Request::default()
+    };
+    println!("LOCATE({object}): Left, capture, Right, capture, 2D, 3D");
+    let r = c.request(
+        Piloting::Plara,
+        req,
+        Duration::from_secs_f64(timeout),
+        |c| {
+            if let Some(s) = &c.last_arm {
+                println!("{}", console::arm_line(s));
+            }
+        },
+    )?;
+    let mut found = None;
+    let t0 = Instant::now();
+    while found.is_none() && t0.elapsed() < Duration::from_millis(500) {
+        while let Ok(Some(s)) = objects.receive() {
+            if s.payload().request_id == r.request_id {
+                found = Some(*s.payload());
+            }
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    if let Some(f) = found {
+        println!(
+            "{} object(s) located in both images, {} in the Left only, {} in the Right only",
+            f.count, f.left_only, f.right_only
+        );
+        for (k, o) in f.objects[..f.count as usize].iter().enumerate() {
+            let p = o.position;
+            let mut line = format!(
+                "  object {}: ({:.4}, {:.4}, {:.4}) m in R_A, ±{:.1} mm; Left (u, v) ({:.1}, {:.1}), Right ({:.1}, {:.1})",
+                k + 1,
+                p[0],
+                p[1],
+                p[2],
+                o.uncertainty * 1e3,
+                o.left_uv[0],
+                o.left_uv[1],
+                o.right_uv[0],
+                o.right_uv[1]
+            );
+            if let Some(w) = world {
+                let nearest = w.objects.iter().min_by(|a, b| {
+                    let d = |q: &[f64; 3]| (0..3).map(|i| (q[i] - p[i]).powi(2)).sum::<f64>();
+                    d(&a.position).total_cmp(&d(&b.position))
+                });
+                if let Some(t) = nearest {
+                    let e = (0..3)
+                        .map(|i| (t.position[i] - p[i]).powi(2))
+                        .sum::<f64>()
+                        .sqrt();
+                    line += &format!(
+                        "\n    truth `{}`: ({:.4}, {:.4}, {:.4}) m, error {:.1} mm",
+                        t.name,
+                        t.position[0],
+                        t.position[1],
+                        t.position[2],
+                        e * 1e3
+                    );
+                }
+            }
+            println!("{line}");
+        }
+    }
+    done(&r, "LOCATE")
 }
 
 /// Prints a piloting report; an outcome other than DONE is an error.

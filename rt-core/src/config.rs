@@ -1238,7 +1238,7 @@ mod tests {
         let c = &kb.camera;
         assert_eq!((c.width, c.height), (640, 480));
         assert!((c.focal_px - 4.8e3 / 7.4).abs() < 1e-9);
-        assert!((c.mount_xyz[1] - 0.060).abs() < 1e-12);
+        assert!((c.mount_xyz[1] + 0.060).abs() < 1e-12);
         assert!((c.left_q[0] - 12f64.to_radians()).abs() < 1e-12);
         let text = EMBEDDED_ROBUTER.replace("width_px = 640", "width_px = 1024");
         assert_eq!(parse(&text).unwrap_err().key, "camera.width_px");

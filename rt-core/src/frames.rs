@@ -513,3 +513,46 @@ impl CameraFrame {
         &self.pixels[..n]
     }
 }
+
+/// Largest number of objects one [`LocatedObjects`] frame carries.
+pub const VISION_MAX_OBJECTS: usize = 8;
+
+/// One object PLARA's 3D Extraction located: its point in R_A and its two image forms.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("RobuterLocatedPoint")]
+pub struct LocatedPoint {
+    /// Centre in R_A (m).
+    pub position: [f64; 3],
+    /// 1-σ uncertainty of the position (m).
+    pub uncertainty: f64,
+    /// Centre of gravity (u, v) in the Left image (px).
+    pub left_uv: [f64; 2],
+    /// Centre of gravity (u, v) in the Right image (px).
+    pub right_uv: [f64; 2],
+    /// Mean grey level of the form in the Left image (0..255).
+    pub grey: f64,
+    /// Reprojection error of the triangulated point (px).
+    pub reprojection_px: f64,
+}
+
+/// The objects a LOCATE request found, published by PLARA just before its report.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("RobuterLocatedObjects")]
+pub struct LocatedObjects {
+    /// Common header (`sender` is PLARA).
+    pub header: Header,
+    /// Id of the LOCATE request.
+    pub request_id: u64,
+    /// Objects located in both images (`objects[..count]`, by u in the Left image).
+    pub count: u32,
+    /// Forms seen in the Left image only (or cut by its border): not located.
+    pub left_only: u32,
+    /// Forms seen in the Right image only (or cut by its border): not located.
+    pub right_only: u32,
+    /// Reserved, 0.
+    pub _reserved: u32,
+    /// The located objects.
+    pub objects: [LocatedPoint; VISION_MAX_OBJECTS],
+}

@@ -4,11 +4,11 @@
 //! keeps several robots, and parallel tests, apart. Each topic fixes its frame type and its
 //! queue settings, so every process opens the service with the same parameters.
 
-use crate::frames::CameraFrame;
 use crate::frames::{
     AgentStatus, ArmCommand, ArmState, BaseCommand, BaseState, LaserScan, PlantTruth, Report,
     Request, SimCanFrame, SonarRing,
 };
+use crate::frames::{CameraFrame, LocatedObjects};
 use core::fmt::Debug;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -110,6 +110,9 @@ topic!(/// The simulated CAN bus `can0`: every node publishes and subscribes (a 
 topic!(/// Camera (sim plant or acquisition card) → PLARA, console: eye-in-hand images, the
     /// newest wins. 307 kB samples: few publishers, subscribers and buffered samples.
     CameraTopic, CameraFrame, "camera/image", HISTORY = 1, BUFFER = 2, PUBLISHERS = 2, SUBSCRIBERS = 4);
+
+topic!(/// PLARA → requesters: the objects of each LOCATE request (by `request_id`).
+    LocatedObjectsTopic, LocatedObjects, "plara/objects", HISTORY = 1, BUFFER = 8);
 
 /// The full service name of a topic for a robot: `robuter/<robot>/<path>`.
 pub fn service_name<T: Topic>(robot: &str) -> String {

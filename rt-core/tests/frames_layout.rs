@@ -51,5 +51,7 @@ fn documented_layouts_match() {
     check::<Request>("Request", &d);
     check::<Report>("Report", &d);
     check::<CameraFrame>("CameraFrame", &d);
-    assert_eq!(d.len(), 13, "every documented frame is checked");
+    check::<LocatedPoint>("LocatedPoint", &d);
+    check::<LocatedObjects>("LocatedObjects", &d);
+    assert_eq!(d.len(), 15, "every documented frame is checked");
 }

@@ -170,6 +170,9 @@ codes! {
         MoveBase = 11 => "move base",
         /// Either: end a running request.
         Cancel = 20 => "cancel",
+        /// PLARA: LOCATE(object k, or all when k = 0): capture at Left and Right, 2D and 3D
+        /// extraction; the points go out on `plara/objects`, the report carries object k.
+        Locate = 30 => "locate",
     }
 }
 
@@ -181,7 +184,7 @@ impl RequestKind {
             RequestKind::MoveGripperPose => 16,
             RequestKind::MoveJoints => 6,
             RequestKind::None | RequestKind::GripperOpen | RequestKind::GripperClose => 0,
-            RequestKind::Cancel => 1,
+            RequestKind::Cancel | RequestKind::Locate => 1,
         }
     }
 }
@@ -267,6 +270,13 @@ codes! {
         Inaccurate = 20 => "reached, but outside the tolerance",
         /// The transform of the pose is not rigid (not a rotation).
         NotRigid = 21 => "the pose is not a rigid transform",
+        /// LOCATE: no object (or not the one asked for) was found in both images.
+        NoObject = 40 => "no object found in both images",
+        /// LOCATE: the camera sends no frame, or none fresh enough.
+        CameraSilent = 41 => "the camera sends no fresh frame",
+        /// LOCATE: no frame taken at rest at the capture pose came in time (the newest is
+        /// older than the capture pose, or the robot moved during the exposure).
+        FrameBeforePose = 42 => "no frame taken at the capture pose",
     }
 }
 
