@@ -92,7 +92,10 @@ fn run_mode_publishes_camera_frames_written_in_place() {
             assert_eq!(f.header.sender, agent::SIM_PLANT);
             // The plant starts at the world's start pose with the arm at Left: the frame
             // says so, and shows the block where the truth projects it.
-            assert_eq!(f.base_pose, [world.start.x, world.start.y, world.start.theta]);
+            assert_eq!(
+                f.base_pose,
+                [world.start.x, world.start.y, world.start.theta]
+            );
             let dq = (0..6).map(|k| (f.q[k] - kb.camera.left_q[k]).abs());
             assert!(dq.fold(0.0, f64::max) < 1e-3, "{:?}", f.q);
             let cam = sim_plant::camera::Camera::new(&kb, &world, 0);
@@ -106,7 +109,13 @@ fn run_mode_publishes_camera_frames_written_in_place() {
     handle.join().unwrap().unwrap();
     assert!(seen.len() >= 3, "camera frames received: {seen:?}");
     for w in seen.windows(2) {
-        assert!(w[1].0 > w[0].0 && w[1].1 > w[0].1, "seq and stamp increase: {seen:?}");
+        assert!(
+            w[1].0 > w[0].0 && w[1].1 > w[0].1,
+            "seq and stamp increase: {seen:?}"
+        );
     }
-    assert!(seen.iter().all(|s| s.2 > 200), "the block is bright: {seen:?}");
+    assert!(
+        seen.iter().all(|s| s.2 > 200),
+        "the block is bright: {seen:?}"
+    );
 }
