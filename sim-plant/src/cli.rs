@@ -56,6 +56,9 @@ enum Command {
         /// Do not ask for SCHED_FIFO, CPU pinning or locked memory.
         #[arg(long)]
         no_rt: bool,
+        /// Run without the eye-in-hand camera (it sends no frame: a camera failure).
+        #[arg(long)]
+        no_camera: bool,
     },
     /// Replay a candump trace: its BASE_CMD / ARM_A_CMD / ARM_B_CMD drive the simulated
     /// cards; their frames go out.
@@ -96,7 +99,8 @@ pub fn main_with_args(args: Vec<OsString>) -> Result<()> {
             common,
             robot,
             no_rt,
-        } => run(common, robot, no_rt),
+            no_camera,
+        } => run(common, robot, no_rt, no_camera),
         Command::Replay {
             common,
             trace,
@@ -125,7 +129,7 @@ pub fn main_with_args(args: Vec<OsString>) -> Result<()> {
     }
 }
 
-fn run(common: Common, robot: Option<String>, no_rt: bool) -> Result<()> {
+fn run(common: Common, robot: Option<String>, no_rt: bool, no_camera: bool) -> Result<()> {
     let (kb, world) = load(common.config.as_ref(), &common.world)?;
     let stop = Arc::new(AtomicBool::new(false));
     let flag = Arc::clone(&stop);
@@ -134,6 +138,7 @@ fn run(common: Common, robot: Option<String>, no_rt: bool) -> Result<()> {
     let mut cfg = RunConfig::new(&kb);
     cfg.seed = common.seed;
     cfg.realtime = !no_rt;
+    cfg.camera = !no_camera;
     if let Some(r) = robot {
         cfg.robot = r;
     }

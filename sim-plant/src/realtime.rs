@@ -61,6 +61,8 @@ pub struct RunConfig {
     pub max_cycles: Option<u64>,
     /// Ask for SCHED_FIFO, pinning and locked memory (as the knowledge base says).
     pub realtime: bool,
+    /// Run the eye-in-hand camera (off: it sends nothing, as a failed camera).
+    pub camera: bool,
 }
 
 impl RunConfig {
@@ -72,6 +74,7 @@ impl RunConfig {
             options: PlantOptions::default(),
             max_cycles: None,
             realtime: true,
+            camera: true,
         }
     }
 }
@@ -229,7 +232,7 @@ fn camera_loop(
     let mut next = std::time::Instant::now();
     let mut seq = 0;
     let mut last_stamp = 0;
-    while !stop.load(Ordering::Relaxed) && !camera_stop.load(Ordering::Relaxed) {
+    while cfg.camera && !stop.load(Ordering::Relaxed) && !camera_stop.load(Ordering::Relaxed) {
         next += period;
         let s = *state.read();
         if s.stamp_ns != 0 && s.stamp_ns != last_stamp {

@@ -7,6 +7,8 @@
 //! - A point outside the workspace makes PLMRA move the base first, then PLARA the arm,
 //!   in two shipped worlds.
 //! - A piloting process killed mid-request leaves base and arm stopped (lease expiry).
+//! - LOCATE (§7.2): Left, capture, Right, capture, 3D within 5 mm of the plant's truth
+//!   in `table_near`; without camera frames it is refused and nothing moves.
 
 use nalgebra::{Vector3, Vector4};
 use rt_core::config::KnowledgeBase;
@@ -324,4 +326,138 @@ fn a_piloting_process_killed_mid_request_leaves_the_robot_stopped() {
     );
     // The requester gets no report (its thread waits out the deadline, detached).
     assert!(!requester.is_finished(), "no report came from a dead PLARA");
+}
+
+/// The plant (with `plant_extra` arguments), OLARA and PLARA alone (no base).
+fn bring_up_arm(tag: &str, world: &str, plant_extra: &[&str]) -> Robot {
+    let id = unique_robot(tag);
+    let mut args = vec!["sim-plant", "run", "--world", world, "--robot", &id];
+    args.extend_from_slice(plant_extra);
+    let plant = Proc::robot(ROBOT, &args);
+    let arm = Proc::robot(ROBOT, &["operative", "arm", "--robot", &id]);
+    let piloting = Proc::robot(ROBOT, &["piloting", "arm", "--robot", &id]);
+    Robot {
+        id,
+        _plant: plant,
+        _base: None,
+        _arm: arm,
+        piloting,
+    }
+}
+
+fn locate_request(k: u32) -> Request {
+    let mut target = [0.0; 16];
+    target[0] = f64::from(k);
+    Request {
+        kind: RequestKind::Locate.code(),
+        frame: FrameRef::Absolute.code(),
+        target,
+        ..Request::default()
+    }
+}
+
+#[test]
+fn locate_finds_the_block_on_the_table_from_left_and_right() {
+    use rt_core::requests::Detail;
+    use rt_core::services::LocatedObjectsTopic;
+    let _g = serial();
+    let kb = KnowledgeBase::embedded();
+    let world = World::resolve("table_near").unwrap();
+    let r = bring_up_arm("locate", "table_near", &[]);
+    let n = node("locate");
+    let arm_sub = services::subscriber::<ArmStateTopic>(&n, &r.id).unwrap();
+    let objects = services::subscriber::<LocatedObjectsTopic>(&n, &r.id).unwrap();
+    wait_for::<ArmStateTopic>(&arm_sub, Duration::from_secs(20), |_| true).expect("OLARA runs");
+    let mut console = Console::open(&r.id).unwrap();
+    // PLARA needs a fresh frame before it moves: give the camera its first frames.
+    std::thread::sleep(Duration::from_secs(1));
+    let rep = console
+        .request(
+            Piloting::Plara,
+            locate_request(0),
+            Duration::from_secs(40),
+            |_| {},
+        )
+        .unwrap();
+    eprintln!("LOCATE: {}", report_line(&rep));
+    assert_eq!(rep.outcome, Outcome::Done.code(), "{rep:?}");
+    let truth = Vector3::from(world.objects[0].position);
+    let got = Vector3::new(rep.result[0], rep.result[1], rep.result[2]);
+    let e = (got - truth).norm();
+    eprintln!(
+        "located {got:?}, truth {truth:?}: {:.2} mm, σ {:.2} mm",
+        e * 1e3,
+        rep.result[3] * 1e3
+    );
+    assert!(e < 0.005, "{:.2} mm off", e * 1e3);
+    assert_eq!(rep.result[4], 1.0, "one object located");
+    assert!(
+        rep.error > 0.0 && rep.error < 0.01,
+        "uncertainty {}",
+        rep.error
+    );
+    let f = wait_for::<LocatedObjectsTopic>(&objects, Duration::from_secs(1), |o| {
+        o.request_id == rep.request_id
+    })
+    .expect("the points on plara/objects");
+    assert_eq!(f.count, 1);
+    assert_eq!(f.objects[0].position, [got.x, got.y, got.z]);
+    // The arm ended at the Right capture position.
+    let arm: ArmState =
+        wait_for::<ArmStateTopic>(&arm_sub, Duration::from_secs(2), |_| true).unwrap();
+    let off = (0..6)
+        .map(|k| (arm.q[k] - kb.camera.right_q[k]).abs())
+        .fold(0.0, f64::max);
+    assert!(off < 2e-3, "at Right: {off} rad");
+    // Object 2 does not exist: ABORTED NO_OBJECT, with the count.
+    let rep = console
+        .request(
+            Piloting::Plara,
+            locate_request(2),
+            Duration::from_secs(40),
+            |_| {},
+        )
+        .unwrap();
+    assert_eq!(
+        (rep.outcome, rep.detail),
+        (Outcome::Aborted.code(), Detail::NoObject.code()),
+        "{rep:?}"
+    );
+    assert_eq!(rep.result[4], 1.0);
+}
+
+#[test]
+fn locate_without_camera_frames_is_refused_and_nothing_moves() {
+    use rt_core::requests::Detail;
+    let _g = serial();
+    let r = bring_up_arm("nocam", "table_near", &["--no-camera"]);
+    let n = node("nocam");
+    let arm_sub = services::subscriber::<ArmStateTopic>(&n, &r.id).unwrap();
+    wait_for::<ArmStateTopic>(&arm_sub, Duration::from_secs(20), |_| true).expect("OLARA runs");
+    let mut console = Console::open(&r.id).unwrap();
+    std::thread::sleep(Duration::from_secs(1));
+    let before: ArmState =
+        wait_for::<ArmStateTopic>(&arm_sub, Duration::from_secs(2), |_| true).unwrap();
+    let rep = console
+        .request(
+            Piloting::Plara,
+            locate_request(0),
+            Duration::from_secs(20),
+            |_| {},
+        )
+        .unwrap();
+    eprintln!("LOCATE without camera: {}", report_line(&rep));
+    assert_eq!(
+        (rep.outcome, rep.detail),
+        (Outcome::Rejected.code(), Detail::CameraSilent.code()),
+        "{rep:?}"
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    let after: ArmState =
+        wait_for::<ArmStateTopic>(&arm_sub, Duration::from_secs(2), |_| true).unwrap();
+    assert_eq!(before.q_target, after.q_target, "no joint target was sent");
+    let moved = (0..6)
+        .map(|k| (after.q[k] - before.q[k]).abs())
+        .fold(0.0, f64::max);
+    assert!(moved < 1e-3, "the arm moved {moved} rad");
 }
