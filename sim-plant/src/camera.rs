@@ -354,25 +354,46 @@ impl Camera {
 /// The pixel rectangle (u0, u1, v0, v1) a primitive's bounding box projects into, clipped
 /// to the image; the whole image when a corner is behind the camera.
 fn screen_box(pinhole: &Pinhole, view: &View, prim: &Prim) -> Option<(usize, usize, usize, usize)> {
+    const NEAR: f64 = 1e-3;
     let (w, h) = (pinhole.width as f64, pinhole.height as f64);
     let e = prim.half_extent();
-    let (mut umin, mut umax, mut vmin, mut vmax) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
-    for k in 0..8 {
+    let corners: [Vector3<f64>; 8] = std::array::from_fn(|k| {
         let s = Vector3::new(
             if k & 1 == 0 { -1.0 } else { 1.0 },
             if k & 2 == 0 { -1.0 } else { 1.0 },
             if k & 4 == 0 { -1.0 } else { 1.0 },
         );
-        let p = prim.centre + prim.rot * e.component_mul(&s);
-        let c = view.to_camera(&p);
-        if c.z <= 1e-3 {
-            return Some((0, w as usize - 1, 0, h as usize - 1));
+        view.to_camera(&(prim.centre + prim.rot * e.component_mul(&s)))
+    });
+    let (mut umin, mut umax, mut vmin, mut vmax) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    let mut take = |c: &Vector3<f64>| {
+        if let Some(uv) = pinhole.project_c(c) {
+            umin = umin.min(uv.x);
+            umax = umax.max(uv.x);
+            vmin = vmin.min(uv.y);
+            vmax = vmax.max(uv.y);
         }
-        let uv = pinhole.project_c(&c)?;
-        umin = umin.min(uv.x);
-        umax = umax.max(uv.x);
-        vmin = vmin.min(uv.y);
-        vmax = vmax.max(uv.y);
+    };
+    // The box clipped by the near plane: its corners in front, and where its 12 edges
+    // cross the plane. Their projections bound its image (a convex solid's).
+    for c in corners.iter().filter(|c| c.z > NEAR) {
+        take(c);
+    }
+    for a in 0..8 {
+        for bit in [1, 2, 4] {
+            let b = a | bit;
+            if b == a {
+                continue;
+            }
+            let (ca, cb) = (corners[a], corners[b]);
+            if (ca.z > NEAR) != (cb.z > NEAR) {
+                let t = (NEAR * 1.01 - ca.z) / (cb.z - ca.z);
+                take(&(ca + (cb - ca) * t));
+            }
+        }
+    }
+    if umin > umax {
+        return None;
     }
     if umax < 0.0 || vmax < 0.0 || umin > w - 1.0 || vmin > h - 1.0 {
         return None;
