@@ -92,4 +92,22 @@ fn table_near_is_in_the_workspace_and_table_far_is_not() {
         let p_m = (m_t_a * Vector4::new(p.x, p.y, p.z, 1.0)).xyz();
         assert_eq!(ulm.workspace_test(&p_m).is_ok(), reachable, "{name}");
     }
+    // From table_far's demo target (short of the table by more than the navigation
+    // clearance) the arm reaches the block.
+    let world = World::embedded("table_far").unwrap();
+    let target = world.target.unwrap();
+    assert!(world.objects[0].position[0] > target.x);
+    let p = Vector3::from(world.objects[0].position);
+    let m_t_a = rigid_inverse(&manipulator_transform(&kb.base, &kb.arm, target));
+    let p_m = (m_t_a * Vector4::new(p.x, p.y, p.z, 1.0)).xyz();
+    assert!(
+        ulm.workspace_test(&p_m).is_ok(),
+        "table_far: from the target"
+    );
+    let front = target.x + kb.base.outline_front;
+    let table_edge = world.boxes[0].centre[0] - world.boxes[0].size[0] / 2.0;
+    assert!(
+        table_edge - front > kb.navigation.clearance,
+        "{front} {table_edge}"
+    );
 }
