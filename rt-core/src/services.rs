@@ -8,6 +8,7 @@ use crate::frames::{
     AgentStatus, ArmCommand, ArmState, BaseCommand, BaseState, LaserScan, LinkStatus, PlantTruth,
     Report, Request, SimCanFrame, SonarRing, TestImage,
 };
+use crate::frames::{CameraFrame, LocatedObjects};
 use core::fmt::Debug;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -110,6 +111,13 @@ topic!(/// Tests and benches: camera-sized frames (the camera service is issue 1
     TestImageTopic, TestImage, "test/image", HISTORY = 0, BUFFER = 2, PUBLISHERS = 2, SUBSCRIBERS = 4);
 topic!(/// The simulated CAN bus `can0`: every node publishes and subscribes (a broadcast bus).
     SimCanTopic, SimCanFrame, "can/can0", HISTORY = 0, BUFFER = 512, PUBLISHERS = 8, SUBSCRIBERS = 8);
+
+topic!(/// Camera (sim plant or acquisition card) → PLARA, console: eye-in-hand images, the
+    /// newest wins. 307 kB samples: few publishers, subscribers and buffered samples.
+    CameraTopic, CameraFrame, "camera/image", HISTORY = 1, BUFFER = 2, PUBLISHERS = 2, SUBSCRIBERS = 4);
+
+topic!(/// PLARA → requesters: the objects of each LOCATE request (by `request_id`).
+    LocatedObjectsTopic, LocatedObjects, "plara/objects", HISTORY = 1, BUFFER = 8);
 
 /// The full service name of a topic for a robot: `robuter/<robot>/<path>`.
 pub fn service_name<T: Topic>(robot: &str) -> String {

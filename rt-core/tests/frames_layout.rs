@@ -52,5 +52,8 @@ fn documented_layouts_match() {
     check::<Report>("Report", &d);
     check::<LinkStatus>("LinkStatus", &d);
     check::<TestImage>("TestImage", &d);
-    assert_eq!(d.len(), 14, "every documented frame is checked");
+    check::<CameraFrame>("CameraFrame", &d);
+    check::<LocatedPoint>("LocatedPoint", &d);
+    check::<LocatedObjects>("LocatedObjects", &d);
+    assert_eq!(d.len(), 17, "every documented frame is checked");
 }
