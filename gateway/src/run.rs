@@ -288,6 +288,10 @@ impl Gateway {
         let mut work = 0;
         let site_now = self.site_now(mono);
         let skew = self.skew_ns();
+        // Off-board, a lost link (no heartbeat from the robot) also stops the commands
+        // going out: the operator no longer sees the robot, so the leases of its targets
+        // must run out rather than be renewed blind.
+        let blind = self.cfg.side == Side::Offboard && self.state == link_state::LOST;
         for l in &mut self.out {
             let mut ctx = OutCtx {
                 now_ns: site_now,
@@ -296,7 +300,7 @@ impl Gateway {
                 counters: &mut self.counters,
             };
             let z = &l.zenoh;
-            let mut put = |b: &[u8]| z.put(b.to_vec()).wait().is_ok();
+            let mut put = |b: &[u8]| !blind && z.put(b.to_vec()).wait().is_ok();
             work += l.lane.poll(&mut ctx, &mut put);
         }
         let hold = ns(self.cfg.inject_delay);
