@@ -8,7 +8,7 @@
 //! `config/site-offboard.toml` are the shipped examples.
 
 use crate::bridge::{self, TopicClass};
-use rt_core::config::{ConfigError, KnowledgeBase, parse_toml};
+use rt_core::config::{ConfigError, KnowledgeBase, Validator, parse_toml};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
@@ -351,30 +351,6 @@ mod raw {
     }
 }
 
-struct Check<'a> {
-    file: &'a Path,
-    first: Option<ConfigError>,
-}
-
-impl Check<'_> {
-    fn fail(&mut self, key: impl Into<String>, reason: impl Into<String>) {
-        if self.first.is_none() {
-            self.first = Some(ConfigError {
-                file: self.file.to_owned(),
-                key: key.into(),
-                reason: reason.into(),
-            });
-        }
-    }
-
-    fn range(&mut self, key: &str, x: f64, lo: f64, hi: f64) -> f64 {
-        if !x.is_finite() || x < lo || x > hi {
-            self.fail(key, format!("{x} is out of range [{lo}, {hi}]"));
-        }
-        x
-    }
-}
-
 fn endpoint_ok(e: &str) -> bool {
     let Some((proto, addr)) = e.split_once('/') else {
         return false;
@@ -408,7 +384,7 @@ impl SiteConfig {
                 base.join(p)
             }
         };
-        let mut c = Check { file, first: None };
+        let mut c = Validator::new(file);
 
         let kb = match &raw.site.knowledge_base {
             Some(p) => KnowledgeBase::load(&rel(p)).map_err(|e| ConfigError {

@@ -418,14 +418,23 @@ pub fn parse_toml<T: serde::de::DeserializeOwned>(
     })
 }
 
-/// Collects the first validation error (later checks still run but are not reported).
-struct Validator<'a> {
+/// Collects the first validation error (later checks still run but are not reported):
+/// the knowledge base's, and every other TOML file's that reports file, key and reason.
+#[derive(Debug)]
+pub struct Validator<'a> {
     file: &'a Path,
-    first: Option<ConfigError>,
+    /// The first error, if any.
+    pub first: Option<ConfigError>,
 }
 
-impl Validator<'_> {
-    fn fail(&mut self, key: impl Into<String>, reason: impl Into<String>) {
+impl<'a> Validator<'a> {
+    /// No error yet for `file`.
+    pub fn new(file: &'a Path) -> Self {
+        Self { file, first: None }
+    }
+
+    /// Records an error at `key` (kept only if it is the first).
+    pub fn fail(&mut self, key: impl Into<String>, reason: impl Into<String>) {
         if self.first.is_none() {
             self.first = Some(ConfigError {
                 file: self.file.to_owned(),
@@ -436,7 +445,7 @@ impl Validator<'_> {
     }
 
     /// Checks `lo <= x <= hi` (and finiteness); returns x.
-    fn range(&mut self, key: &str, x: f64, lo: f64, hi: f64) -> f64 {
+    pub fn range(&mut self, key: &str, x: f64, lo: f64, hi: f64) -> f64 {
         if !x.is_finite() || x < lo || x > hi {
             self.fail(key, format!("{x} is out of range [{lo}, {hi}]"));
         }
@@ -444,7 +453,7 @@ impl Validator<'_> {
     }
 
     /// Checks `x > 0` and `x <= hi`; returns x.
-    fn positive(&mut self, key: &str, x: f64, hi: f64) -> f64 {
+    pub fn positive(&mut self, key: &str, x: f64, hi: f64) -> f64 {
         if !x.is_finite() || x <= 0.0 || x > hi {
             self.fail(key, format!("{x} must be > 0 and <= {hi}"));
         }
