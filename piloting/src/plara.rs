@@ -11,7 +11,15 @@
 //!   request ends with PLMRA's outcome (or UNREACHABLE/LIMIT from the IKM).
 //! - MOVE_GRIPPER_POSE(T): the 6-D IKM, nearest solution; outside the workspace as above
 //!   (the base is placed for the pose's position, then the 6-D IKM is tried again).
+//! - With CHECK_ONLY, a Move Gripper says how it would be reached and moves nothing (the
+//!   Supervisory Agent's feasibility decision, Fig. 9): DONE IN_WORKSPACE with the base
+//!   pose as result, or, outside the workspace with ALLOW_BASE_MOVE, PLMRA's PLACE_BASE
+//!   check relayed (DONE NEEDS_BASE_MOVE with the New Position, or why no base pose
+//!   reaches it); UNREACHABLE/LIMIT from the IKM otherwise.
 //! - MOVE_JOINTS(q), GRIPPER_OPEN, GRIPPER_CLOSE, CANCEL(id).
+//! - CAPTURE(0 Left, 1 Right, 2 here): the arm to the capture position (or where it is),
+//!   once at rest one frame taken there, its 2D forms: DONE with `[count, u, v, grey]` of
+//!   the first form (NaN when none); the camera errors as for LOCATE.
 //! - LOCATE(k) (§7.2, Fig. 9): Move Gripper(Left Position) (the knowledge base's joints),
 //!   once at rest capture a frame taken there, then the same at Right; 2D and 3D
 //!   extraction ([`vision`](crate::vision)). The located points go out on `plara/objects`
@@ -112,6 +120,8 @@ enum Goal {
     Gripper,
     /// LOCATE object `which` (0: all, report the first): capturing at `side`.
     Locate { which: u32, side: vision::Side },
+    /// CAPTURE one image with the joints at `q` (a capture position, or where they were).
+    Capture { q: [f64; ARM_JOINTS] },
 }
 
 /// The joints of a capture position.
@@ -298,14 +308,31 @@ impl Plara {
             Goal::Point(p) => self.cartesian_result(job, &p),
             Goal::Pose(t) => self.cartesian_result(job, &position(&t)),
             Goal::Gripper => ([f64::from(a.gripper), 0.0, 0.0, 0.0, 0.0, 0.0], 0.0),
-            Goal::Locate { side, .. } => {
-                let q = capture_q(&self.kb, side);
+            Goal::Locate { .. } | Goal::Capture { .. } => {
+                let q = self.capture_joints(&job.goal);
                 let e = (0..ARM_JOINTS)
                     .map(|k| (a.q[k] - q[k]).abs())
                     .fold(0.0, f64::max);
                 (a.q, e)
             }
         }
+    }
+
+    /// The joints a LOCATE or CAPTURE job captures at.
+    fn capture_joints(&self, goal: &Goal) -> [f64; ARM_JOINTS] {
+        match *goal {
+            Goal::Locate { side, .. } => capture_q(&self.kb, side),
+            Goal::Capture { q } => q,
+            _ => self.arm_state().map_or([0.0; ARM_JOINTS], |a| a.q),
+        }
+    }
+
+    /// The report of a CHECK_ONLY request: DONE with `why` (IN_WORKSPACE, NEEDS_BASE_MOVE)
+    /// and `result` (the base pose the arm would reach it from).
+    fn check_report(&mut self, now: u64, job: &Job, why: Detail, result: [f64; 6]) {
+        let elapsed = now.saturating_sub(job.accepted_ns) as f64 * 1e-9;
+        let r = report_for(&job.req, Outcome::Done, why, result, 0.0, elapsed);
+        self.server.report(now, r);
     }
 
     fn cartesian_result(&self, job: &Job, goal_a: &Vector3<f64>) -> ([f64; 6], f64) {
@@ -326,6 +353,7 @@ impl Plara {
             | RequestKind::GripperOpen
             | RequestKind::GripperClose
             | RequestKind::Cancel
+            | RequestKind::Capture
             | RequestKind::Locate => Ok((kind, frame)),
             _ => Err(Detail::UnknownKind),
         });
@@ -350,7 +378,7 @@ impl Plara {
         if !self.arm_present(now) {
             return self.refuse(now, &req, Outcome::Rejected, Detail::PeerMissing);
         }
-        if kind == RequestKind::Locate && !self.camera_fresh(now) {
+        if matches!(kind, RequestKind::Locate | RequestKind::Capture) && !self.camera_fresh(now) {
             return self.refuse(now, &req, Outcome::Rejected, Detail::CameraSilent);
         }
         let to_absolute = frame_in_absolute(&self.kb.base, &self.kb.arm, frame, self.base_pose());
@@ -417,6 +445,15 @@ impl Plara {
                     side: vision::Side::Left,
                 }
             }
+            Ok(RequestKind::Capture) => {
+                let q = match req.target[0] {
+                    0.0 => capture_q(&self.kb, vision::Side::Left),
+                    1.0 => capture_q(&self.kb, vision::Side::Right),
+                    2.0 => self.arm_state().map_or([0.0; ARM_JOINTS], |a| a.q),
+                    _ => return Err(Detail::OutOfRange),
+                };
+                Goal::Capture { q }
+            }
             Ok(RequestKind::MoveJoints) => {
                 let mut q = [0.0; ARM_JOINTS];
                 q.copy_from_slice(&req.target[..ARM_JOINTS]);
@@ -447,10 +484,17 @@ impl Plara {
                 .ulm
                 .ikm(&(m_t_a * t_a), &q_now)
                 .and_then(|s| s.first().copied().ok_or(IkError::OutOfReach)),
-            Goal::Locate { side, .. } => Ok(capture_q(&self.kb, side)),
+            Goal::Locate { .. } | Goal::Capture { .. } => Ok(self.capture_joints(&job.goal)),
             Goal::Gripper => unreachable!("gripper jobs are not planned"),
         };
+        let check_only = job.req.options & request_option::CHECK_ONLY != 0;
         match solved {
+            Ok(_) if check_only => {
+                // Reachable from here: the report says so, nothing moves.
+                let p = self.base_pose();
+                let result = [p.x, p.y, p.theta, 0.0, 0.0, 0.0];
+                self.check_report(now, &job, Detail::InWorkspace, result);
+            }
             Ok(q) => {
                 let op_id = self.ids.next_id();
                 let v_max = if job.req.speed > 0.0 {
@@ -493,6 +537,7 @@ impl Plara {
                         deadline_ns: job.req.deadline_ns,
                         kind: RequestKind::PlaceBase.code(),
                         frame: FrameRef::Absolute.code(),
+                        options: job.req.options & request_option::CHECK_ONLY,
                         target: [
                             p.x, p.y, p.z, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
                             0.0, 0.0,
@@ -501,10 +546,15 @@ impl Plara {
                         ..Request::default()
                     });
                     tracing::info!(
-                        "PLARA: ({:.3}, {:.3}, {:.3}) is outside the workspace ({e}): asking PLMRA to place the base",
+                        "PLARA: ({:.3}, {:.3}, {:.3}) is outside the workspace ({e}): asking PLMRA {} the base",
                         p.x,
                         p.y,
-                        p.z
+                        p.z,
+                        if check_only {
+                            "where it would place"
+                        } else {
+                            "to place"
+                        }
                     );
                     job.phase = Phase::Base { id };
                     self.job = Some(job);
@@ -569,7 +619,7 @@ impl Plara {
                 if let Some(since) = *settle_since {
                     let (_, error) = self.result(&job);
                     let tolerance = match job.goal {
-                        Goal::Joints(_) | Goal::Locate { .. } => {
+                        Goal::Joints(_) | Goal::Locate { .. } | Goal::Capture { .. } => {
                             rt_core::requests::ARM_REACHED_TOLERANCE
                         }
                         _ => POSITION_TOLERANCE,
@@ -577,7 +627,7 @@ impl Plara {
                     let still = self
                         .arm_state()
                         .is_some_and(|a| a.qd.iter().all(|v| v.abs() < 1e-3));
-                    if matches!(job.goal, Goal::Locate { .. }) {
+                    if matches!(job.goal, Goal::Locate { .. } | Goal::Capture { .. }) {
                         if (error <= tolerance && still)
                             || now.saturating_sub(since) > SETTLE_TIME_NS
                         {
@@ -613,6 +663,14 @@ impl Plara {
             Phase::Base { id } => {
                 let id = *id;
                 match self.plmra.report_for(sender, id) {
+                    Some(r)
+                        if r.outcome == Outcome::Done
+                            && job.req.options & request_option::CHECK_ONLY != 0 =>
+                    {
+                        // PLMRA's answer is the check's: a New Position (or none needed).
+                        let (_, d) = relayed(&r);
+                        return self.check_report(now, &job, d, r.result);
+                    }
                     Some(r) if r.outcome == Outcome::Done => {
                         // Solved again from the new base pose once it is at rest.
                         job.base_moved = true;
@@ -717,10 +775,12 @@ impl Plara {
     /// Phase CAPTURE: takes the newest frame if it was taken at rest at the capture
     /// position; the Left image leads to the Right position, the Right one to 3D.
     fn capture(&mut self, now: u64, mut job: Job, settled_ns: u64, overdue: bool) {
-        let Goal::Locate { which, side } = job.goal else {
-            return self.end(now, &job, Outcome::Aborted, Detail::OutOfRange);
+        let q = self.capture_joints(&job.goal);
+        let (which, side) = match job.goal {
+            Goal::Locate { which, side } => (which, Some(side)),
+            Goal::Capture { .. } => (0, None),
+            _ => return self.end(now, &job, Outcome::Aborted, Detail::OutOfRange),
         };
-        let q = capture_q(&self.kb, side);
         let mut why = CaptureError::NoFrame;
         if let Some(sample) = self.newest_frame(now) {
             let frame = sample.payload();
@@ -730,7 +790,8 @@ impl Plara {
                     let blobs = vision::process(&self.kb, frame.image(), frame.width, frame.height);
                     drop(sample);
                     tracing::info!(
-                        "PLARA: LOCATE {side:?} image: {} form(s) at {:?}",
+                        "PLARA: {} image: {} form(s) at {:?}",
+                        side.map_or("CAPTURE".to_owned(), |s| format!("LOCATE {s:?}")),
                         blobs.len(),
                         blobs
                             .iter()
@@ -738,7 +799,29 @@ impl Plara {
                             .collect::<Vec<_>>()
                     );
                     return match side {
-                        vision::Side::Left => {
+                        None => {
+                            // CAPTURE: the count of forms and the first one's (u, v, grey).
+                            let b = blobs.first();
+                            let result = [
+                                blobs.len() as f64,
+                                b.map_or(f64::NAN, |b| b.u),
+                                b.map_or(f64::NAN, |b| b.v),
+                                b.map_or(f64::NAN, |b| b.grey),
+                                0.0,
+                                0.0,
+                            ];
+                            let elapsed = now.saturating_sub(job.accepted_ns) as f64 * 1e-9;
+                            let r = report_for(
+                                &job.req,
+                                Outcome::Done,
+                                Detail::None,
+                                result,
+                                0.0,
+                                elapsed,
+                            );
+                            self.server.report(now, r);
+                        }
+                        Some(vision::Side::Left) => {
                             job.left = Some((view, blobs));
                             job.goal = Goal::Locate {
                                 which,
@@ -746,7 +829,9 @@ impl Plara {
                             };
                             self.plan(now, job)
                         }
-                        vision::Side::Right => self.finish_locate(now, job, which, view, blobs),
+                        Some(vision::Side::Right) => {
+                            self.finish_locate(now, job, which, view, blobs)
+                        }
                     };
                 }
                 Err(e) => why = e,
@@ -762,7 +847,7 @@ impl Plara {
                 CaptureError::NoFrame | CaptureError::TooOld => Detail::CameraSilent,
                 _ => Detail::FrameBeforePose,
             };
-            tracing::warn!("PLARA: LOCATE at {side:?}: {why}");
+            tracing::warn!("PLARA: capture at {side:?}: {why}");
             return self.end(now, &job, Outcome::Aborted, detail);
         }
         self.job = Some(job);

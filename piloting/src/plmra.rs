@@ -7,6 +7,9 @@
 //!   where the base stands, DONE at once without motion; otherwise a New Position from
 //!   [`place_base`], driven to as a leased TARGET of OLMRA, DONE on arrival with the base
 //!   pose. No New Position: UNREACHABLE (HEIGHT, NO_FREE_PLACEMENT → OBSTACLE).
+//! - PLACE_BASE with CHECK_ONLY: the same decision, nothing moves: DONE IN_WORKSPACE (the
+//!   base stands right), DONE NEEDS_BASE_MOVE with the New Position `[x, y, θ, travel,
+//!   clearance]` as result, or the failure above. A running drive goes on.
 //! - MOVE_BASE(X_B, Y_B, θ_B in R_A): the same drive, without placement.
 //! - CANCEL(id): the running request ends ABORTED (CANCELLED) and OLMRA gets a STOP; the
 //!   CANCEL itself reports DONE (or REJECTED when no such request runs).
@@ -27,6 +30,7 @@ use rt_core::config::KnowledgeBase;
 use rt_core::cycle::now_ns;
 use rt_core::frames::{
     ARM_JOINTS, ArmState, BaseCommand, BaseState, Header, LaserScan, Report, Request, SonarRing,
+    request_option,
 };
 use rt_core::kinematics::{Ulm, base_transform, frame_in_absolute, rigid_inverse};
 use rt_core::odometry::Pose2;
@@ -224,11 +228,15 @@ impl Plmra {
         let Some(pose) = self.pose().filter(|_| self.base_present(now)) else {
             return self.refuse(now, &req, Outcome::Rejected, Detail::PeerMissing);
         };
-        if let Some(old) = self.job.take() {
+        let check_only = req.options & request_option::CHECK_ONLY != 0;
+        if !check_only && let Some(old) = self.job.take() {
             let r = self.report(&old, now, Outcome::Aborted, Detail::Superseded);
             self.server.report(now, r);
         }
         let goal = match kind {
+            RequestKind::MoveBase if check_only => {
+                return self.refuse(now, &req, Outcome::Rejected, Detail::UnknownKind);
+            }
             RequestKind::MoveBase => match self.absolute_pose(&req, frame, pose) {
                 Some(g) => g,
                 None => return self.refuse(now, &req, Outcome::Rejected, Detail::OutOfRange),
@@ -238,7 +246,12 @@ impl Plmra {
                 let here = point_in_manipulator_frame(&self.kb, pose, &p);
                 if reachable_with_margin(&self.ulm, &here, self.params.margin) {
                     // Already placed: DONE without motion.
-                    let r = self.pose_report(&req, now, pose, now, Outcome::Done, Detail::None);
+                    let why = if check_only {
+                        Detail::InWorkspace
+                    } else {
+                        Detail::None
+                    };
+                    let r = self.pose_report(&req, now, pose, now, Outcome::Done, why);
                     return self.server.report(now, r);
                 }
                 let grid = self.perception.grid();
@@ -255,6 +268,26 @@ impl Plmra {
                             placement.travel,
                             placement.clearance
                         );
+                        if check_only {
+                            let np = placement.pose;
+                            let result = [
+                                np.x,
+                                np.y,
+                                np.theta,
+                                placement.travel,
+                                placement.clearance,
+                                0.0,
+                            ];
+                            let r = report_for(
+                                &req,
+                                Outcome::Done,
+                                Detail::NeedsBaseMove,
+                                result,
+                                0.0,
+                                0.0,
+                            );
+                            return self.server.report(now, r);
+                        }
                         placement.pose
                     }
                     Err(e) => {

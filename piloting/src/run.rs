@@ -11,7 +11,7 @@ use std::ffi::OsString;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// Period of the agents' steps: they decide, the operative loops run the motion.
 pub const STEP: Duration = Duration::from_millis(10);
@@ -56,17 +56,7 @@ fn run_agent<A>(
     let node = rt_core::services::node(&format!("{name}-{}", std::process::id()))?;
     let mut agent = open(&node)?;
     tracing::info!("{name} running");
-    let mut next = Instant::now();
-    while !stop.load(Ordering::Acquire) {
-        step(&mut agent);
-        next += STEP;
-        let now = Instant::now();
-        if next > now {
-            std::thread::sleep(next - now);
-        } else {
-            next = now;
-        }
-    }
+    rt_core::requests::step_until(&mut agent, STEP, &mut step, stop);
     shutdown(&mut agent);
     Ok(())
 }

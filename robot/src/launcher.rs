@@ -44,13 +44,18 @@ pub struct Cli {
 /// Subcommands of `robot`.
 #[derive(Subcommand, Debug)]
 pub enum Cmd {
-    /// Start the sim plant, both operative layers and the piloting agents, run the demo,
-    /// show live status.
+    /// Start the sim plant, both operative layers, the piloting agents and the
+    /// Supervisory Agent, run a mission (the paper's Fig. 9 by default), show live status.
     Sim {
-        /// World: a shipped name (open_floor, corridor_box, cluttered_room) or a TOML file.
-        #[arg(long, default_value = "corridor_box")]
+        /// World: a shipped name (table_far, table_near, corridor_box, open_floor,
+        /// cluttered_room, ...) or a TOML file.
+        #[arg(long, default_value = "table_far")]
         world: String,
-        /// Do not run the demo (just bring the robot up).
+        /// The mission to run once the robot is up: a shipped one (reach_object, the
+        /// paper's Fig. 9; pick_and_show; corridor_tour, in corridor_box) or a file.
+        #[arg(long, default_value = "reach_object")]
+        mission: String,
+        /// Run no mission (just bring the robot up).
         #[arg(long)]
         no_demo: bool,
         /// Stop everything after this many seconds (default: run until Ctrl-C).
@@ -188,6 +193,7 @@ pub fn main_with_args(args: Vec<OsString>) -> Result<()> {
             "piloting" => return piloting::run::main_with_args(rest),
             "harness" => return harness::cli::main_with_args(rest),
             "gateway" => return gateway::cli::main_with_args(rest),
+            "supervisor" => return supervisor::cli::main_with_args(rest),
             _ => {}
         }
     }
@@ -198,6 +204,7 @@ pub fn main_with_args(args: Vec<OsString>) -> Result<()> {
     match cli.command {
         Cmd::Sim {
             world,
+            mission,
             no_demo,
             duration,
             record,
@@ -207,7 +214,7 @@ pub fn main_with_args(args: Vec<OsString>) -> Result<()> {
             &kb,
             &robot,
             &world,
-            !no_demo,
+            (!no_demo).then_some(mission.as_str()),
             duration,
             record,
             two_sites,
@@ -596,12 +603,17 @@ fn sim(
     kb: &KnowledgeBase,
     robot: &str,
     world_name: &str,
-    demo: bool,
+    mission: Option<&str>,
     duration: Option<f64>,
     record: Option<PathBuf>,
     two_sites: bool,
 ) -> Result<()> {
     let world = sim_plant::World::resolve(world_name)?;
+    // The mission is checked against the knowledge base and the world before anything
+    // starts: a bad file fails here with its key and reason.
+    let mission = mission
+        .map(|m| supervisor::cli::load_checked(kb, m, Some(world_name)))
+        .transpose()?;
     let load = rt_core::can::load::bus_load(kb.can.bitrate, kb.base_rate_hz(), kb.arm_rate_hz());
     println!("{} ({}) in world `{}`", kb.robot_name, robot, world.name);
     println!("{load}");
@@ -633,6 +645,8 @@ fn sim(
     arm_args.extend(common.iter().cloned());
     let mut piloting_args = vec!["piloting".to_string(), "both".into()];
     piloting_args.extend(common.iter().cloned());
+    let mut sa_args = vec!["supervisor".to_string(), "run".into()];
+    sa_args.extend(common.iter().cloned());
     if let Some(dir) = &record {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         base_args.extend([
@@ -692,6 +706,7 @@ fn sim(
     children.push(ChildProc::spawn_in("operative base", &base_args, onboard)?);
     children.push(ChildProc::spawn_in("operative arm", &arm_args, onboard)?);
     children.push(ChildProc::spawn_in("piloting", &piloting_args, offboard)?);
+    children.push(ChildProc::spawn_in("supervisor", &sa_args, offboard)?);
 
     let mut c = Console::open(robot)?;
     if two_sites {
@@ -703,7 +718,7 @@ fn sim(
     c.wait_for_state(true, Duration::from_secs(20))?;
     c.wait_for_state(false, Duration::from_secs(20))?;
     println!(
-        "robot up: sim plant, OLMRA, OLARA, PLMRA and PLARA running{} (Ctrl-C stops everything)",
+        "robot up: sim plant, OLMRA, OLARA, PLMRA, PLARA and the Supervisory Agent running{} (Ctrl-C stops everything)",
         if two_sites {
             ", the operative layers reached through the gateways"
         } else {
@@ -716,8 +731,11 @@ fn sim(
         stop.load(Ordering::Relaxed) || duration.is_some_and(|d| began.elapsed().as_secs_f64() > d)
     };
     let mut result = Ok(());
-    if demo {
-        result = run_demo(&mut c, &world, &stop);
+    if let Some(m) = &mission {
+        result = supervisor::cli::run_mission(robot, m);
+        if result.is_ok() {
+            println!("mission over; showing live status (Ctrl-C stops)");
+        }
     }
     let mut last = Instant::now();
     while !over(&stop) {
@@ -772,48 +790,8 @@ pub fn link_line(l: &rt_core::frames::LinkStatus) -> String {
     )
 }
 
-/// The demo: arm to a pose; Move Gripper to a point 2 m ahead of the start, outside the
-/// workspace, so PLMRA places the base first (paper §7.2); then the base around the
-/// world's obstacle to its demo target.
-fn run_demo(c: &mut Console, world: &sim_plant::World, stop: &AtomicBool) -> Result<()> {
-    let q_deg = [30.0, 40.0, 60.0, 0.0, -30.0, 20.0];
-    println!("demo: arm to {q_deg:?}°");
-    let q = q_deg.map(f64::to_radians);
-    let out = c.arm(q, [0.0; 6], Duration::from_secs(60), |s| {
-        println!("{}", console::arm_line(s))
-    })?;
-    report(out, "arm")?;
-    if stop.load(Ordering::Relaxed) {
-        return Ok(());
-    }
-    let p = demo_point(world.start);
-    println!(
-        "demo: Move Gripper({:.2}, {:.2}, {:.2}) in R_A, outside the workspace",
-        p[0], p[1], p[2]
-    );
-    let r = move_gripper(c, p, FrameRef::Absolute.code(), true, 120.0)?;
-    done(&r, "Move Gripper")?;
-    if stop.load(Ordering::Relaxed) {
-        return Ok(());
-    }
-    if let Some(t) = world.target {
-        println!(
-            "demo: base to x {:.2} y {:.2} θ {:.1}°",
-            t.x,
-            t.y,
-            t.theta.to_degrees()
-        );
-        let out = c.drive(t, Duration::from_secs(180), |s| {
-            println!("{}", console::base_line(s))
-        })?;
-        report(out, "base")?;
-    }
-    println!("demo done; showing live status (Ctrl-C stops)");
-    Ok(())
-}
-
-/// The demo's gripper point: 2 m ahead of the start pose, 0.3 m to its left, 0.9 m above
-/// the floor (in R_A).
+/// A Move Gripper point outside the start workspace: 2 m ahead of the start pose, 0.3 m to
+/// its left, 0.9 m above the floor (in R_A); the `corridor_tour` mission's, for tests.
 pub fn demo_point(start: Pose2) -> [f64; 3] {
     let (s, c) = start.theta.sin_cos();
     let (ahead, left) = (2.0, 0.3);

@@ -403,6 +403,9 @@ pub struct PlantTruth {
 pub mod request_option {
     /// PLARA may ask PLMRA to move the base when the target is outside the workspace.
     pub const ALLOW_BASE_MOVE: u32 = 1 << 0;
+    /// Check only: the report says whether and how the target would be reached (DONE with
+    /// IN_WORKSPACE, or NEEDS_BASE_MOVE and the New Position as result), nothing moves.
+    pub const CHECK_ONLY: u32 = 1 << 1;
 }
 
 /// A request to a piloting agent (PLARA, PLMRA): typed, with an id and a deadline; it ends
@@ -657,4 +660,151 @@ pub struct LocatedObjects {
     pub _reserved: u32,
     /// The located objects.
     pub objects: [LocatedPoint; VISION_MAX_OBJECTS],
+}
+
+/// Most steps one [`Mission`] carries.
+pub const MISSION_MAX_STEPS: usize = 16;
+
+/// Bytes of a [`Mission`]'s name (UTF-8, zero-padded).
+pub const MISSION_NAME_LEN: usize = 32;
+
+/// Bits of [`MissionStep::flags`].
+pub mod step_flag {
+    /// A gripper or reach step must not move the base: the target is reached from where
+    /// the base stands, or the mission is impossible.
+    pub const NO_BASE_MOVE: u32 = 1 << 0;
+}
+
+/// One step of a [`Mission`]: what to do (a
+/// [`MissionAction`](crate::requests::MissionAction) code) and its values.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("RobuterMissionStep")]
+pub struct MissionStep {
+    /// What to do (a [`MissionAction`](crate::requests::MissionAction) code).
+    pub action: u32,
+    /// Frame of a point (a [`FrameRef`](crate::requests::FrameRef) code).
+    pub frame: u32,
+    /// Object k (locate, reach), from 1 by u in the Left image.
+    pub object: u32,
+    /// Option bits (see [`step_flag`]).
+    pub flags: u32,
+    /// By action: a point (m) in `[0..3]`, a base pose (m, m, rad) in `[0..3]`, joints
+    /// (rad), a reach offset from the object (m) in `[0..3]`, a wait (s) in `[0]`, a
+    /// capture position (0 Left, 1 Right) in `[0]`.
+    pub values: [f64; 6],
+    /// Longest time the step may take (s); 0: the action's default.
+    pub timeout_s: f64,
+}
+
+/// A mission for the Supervisory Agent (paper §4, §7.2): steps it decides the feasibility
+/// of, then splits into requests to PLARA and PLMRA. Ends with one final
+/// [`MissionProgress`] (state DONE, IMPOSSIBLE, FAILED or ABORTED) carrying its id.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("RobuterMission")]
+pub struct Mission {
+    /// Common header (`sender` is the operator's console).
+    pub header: Header,
+    /// Mission id, chosen by the sender; never 0.
+    pub id: u64,
+    /// `CLOCK_MONOTONIC` time (ns) by which the whole mission must be done; required.
+    pub deadline_ns: u64,
+    /// Steps used (`steps[..count]`).
+    pub count: u32,
+    /// Reserved, 0.
+    pub _reserved: u32,
+    /// The mission's name (UTF-8, zero-padded), for the reports.
+    pub name: [u8; MISSION_NAME_LEN],
+    /// The steps, in order.
+    pub steps: [MissionStep; MISSION_MAX_STEPS],
+}
+
+impl Default for Mission {
+    fn default() -> Self {
+        Self {
+            header: Header::default(),
+            id: 0,
+            deadline_ns: 0,
+            count: 0,
+            _reserved: 0,
+            name: [0; MISSION_NAME_LEN],
+            steps: [MissionStep::default(); MISSION_MAX_STEPS],
+        }
+    }
+}
+
+impl Mission {
+    /// The name as text (up to the first zero byte; invalid UTF-8 shows as `?`).
+    pub fn name(&self) -> &str {
+        let n = self
+            .name
+            .iter()
+            .position(|b| *b == 0)
+            .unwrap_or(self.name.len());
+        core::str::from_utf8(&self.name[..n]).unwrap_or("?")
+    }
+
+    /// Sets the name, cut to [`MISSION_NAME_LEN`] bytes at a character boundary.
+    pub fn set_name(&mut self, name: &str) {
+        self.name = [0; MISSION_NAME_LEN];
+        let mut end = name.len().min(MISSION_NAME_LEN);
+        while !name.is_char_boundary(end) {
+            end -= 1;
+        }
+        self.name[..end].copy_from_slice(&name.as_bytes()[..end]);
+    }
+}
+
+/// The Supervisory Agent's account of a mission (service `sa/progress`): published at each
+/// change and about 5 Hz while it runs; the last one for an id has a final state.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("RobuterMissionProgress")]
+pub struct MissionProgress {
+    /// Common header (`sender` is the SA).
+    pub header: Header,
+    /// The mission's id (0: no mission yet, the SA's mode only).
+    pub mission_id: u64,
+    /// Where it stands (a [`MissionState`](crate::requests::MissionState) code).
+    pub state: u32,
+    /// Index of the current step (from 0; `count` once done).
+    pub step: u32,
+    /// Steps of the mission.
+    pub count: u32,
+    /// Action of the current step (a [`MissionAction`](crate::requests::MissionAction)).
+    pub action: u32,
+    /// Outcome of the step's last report (an [`Outcome`](crate::requests::Outcome) code).
+    pub outcome: u32,
+    /// Why it ended or is impossible (a [`Detail`](crate::requests::Detail) code).
+    pub detail: u32,
+    /// The SA's control mode (a [`ControlMode`](crate::requests::ControlMode) code).
+    pub control: u32,
+    /// The agent a failure is about (see [`agent`]), 0 if none.
+    pub agent: u32,
+    /// Base pose (m, m, rad) in R_A, from odometry.
+    pub base_pose: [f64; 3],
+    /// Distance from the current step's target (m); NaN when it has none.
+    pub distance: f64,
+    /// The current step's target point in R_A (m), e.g. the located object; NaN if none.
+    pub point: [f64; 3],
+    /// The New Position (m, m, rad) decided for a base move; NaN if none.
+    pub new_position: [f64; 3],
+    /// Time since the mission was accepted (s).
+    pub elapsed: f64,
+}
+
+/// An operator's command to the Supervisory Agent (service `sa/command`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("RobuterSaCommand")]
+pub struct SaCommand {
+    /// Common header (`sender` is the console).
+    pub header: Header,
+    /// What to do (a [`SaCmdKind`](crate::requests::SaCmdKind) code).
+    pub kind: u32,
+    /// The mode asked for by SET_MODE (a [`ControlMode`](crate::requests::ControlMode)).
+    pub mode: u32,
+    /// The mission concerned (ABORT); 0: the running one.
+    pub mission_id: u64,
 }

@@ -8,7 +8,7 @@ use crate::frames::{
     AgentStatus, ArmCommand, ArmState, BaseCommand, BaseState, LaserScan, LinkStatus, PlantTruth,
     Report, Request, SimCanFrame, SonarRing, TestImage,
 };
-use crate::frames::{CameraFrame, LocatedObjects};
+use crate::frames::{CameraFrame, LocatedObjects, Mission, MissionProgress, SaCommand};
 use core::fmt::Debug;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -118,6 +118,18 @@ topic!(/// Camera (sim plant or acquisition card) → PLARA, console: eye-in-han
 
 topic!(/// PLARA → requesters: the objects of each LOCATE request (by `request_id`).
     LocatedObjectsTopic, LocatedObjects, "plara/objects", HISTORY = 1, BUFFER = 8);
+
+topic!(/// Console → SA: missions (one final progress per mission id).
+    MissionTopic, Mission, "sa/mission", HISTORY = 0, BUFFER = 4);
+
+topic!(/// SA → consoles: mission progress and the SA's control mode (the newest wins).
+    MissionProgressTopic, MissionProgress, "sa/progress", HISTORY = 1, BUFFER = 16);
+
+topic!(/// Console → SA: mode switches, take-over and hand-back, abort.
+    SaCommandTopic, SaCommand, "sa/command", HISTORY = 0, BUFFER = 8);
+
+topic!(/// SA → all: its health, about 5 Hz (its presence tells consoles it runs).
+    SaStatusTopic, AgentStatus, "sa/status");
 
 /// The full service name of a topic for a robot: `robuter/<robot>/<path>`.
 pub fn service_name<T: Topic>(robot: &str) -> String {

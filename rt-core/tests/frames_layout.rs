@@ -55,5 +55,9 @@ fn documented_layouts_match() {
     check::<CameraFrame>("CameraFrame", &d);
     check::<LocatedPoint>("LocatedPoint", &d);
     check::<LocatedObjects>("LocatedObjects", &d);
-    assert_eq!(d.len(), 17, "every documented frame is checked");
+    check::<MissionStep>("MissionStep", &d);
+    check::<Mission>("Mission", &d);
+    check::<MissionProgress>("MissionProgress", &d);
+    check::<SaCommand>("SaCommand", &d);
+    assert_eq!(d.len(), 21, "every documented frame is checked");
 }

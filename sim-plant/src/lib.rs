@@ -2,7 +2,8 @@
 //! sonar card, the physics of the differential-drive base and of the ULM arm, the sonar
 //! belt, the front laser and the world they move in (Hentout et al., §5).
 //!
-//! - [`world`]: world files (walls, boxes, objects, start pose, demo target), validated.
+//! - [`world`]: world files (walls, boxes, objects, start pose, demo target), validated
+//!   (from `rt-core`, which the Supervisory Agent shares).
 //! - [`plant`]: [`Plant`], the whole plant stepped on a virtual clock over any
 //!   [`CanBus`](rt_core::can::CanBus): deterministic for a seed, for lockstep and replay.
 //! - [`base`], [`arm`], [`sensors`], [`cards`], [`geometry`], [`rng`]: its parts.
@@ -21,13 +22,14 @@ pub mod base;
 pub mod camera;
 pub mod cards;
 pub mod cli;
-pub mod geometry;
 pub mod plant;
 pub mod realtime;
 pub mod replay;
 pub mod rng;
 pub mod sensors;
-pub mod world;
 
 pub use plant::{Plant, PlantOptions, StepEvents};
+/// World files and their 2-D shapes live in `rt-core` (the Supervisory Agent checks
+/// missions against a world too); re-exported here under their old paths.
+pub use rt_core::{geometry, world};
 pub use world::{World, WorldError};

@@ -533,3 +533,198 @@ pub fn status_line(name: &str, s: &AgentStatus) -> String {
         s.bus_load * 100.0,
     )
 }
+
+/// The operator's ports on the Supervisory Agent: missions out, progress in, mode
+/// switches, take-over, hand-back and abort out.
+pub struct SaConsole {
+    _node: iceoryx2::node::Node<Ipc>,
+    missions: Pub<rt_core::frames::Mission>,
+    progress: Sub<rt_core::frames::MissionProgress>,
+    commands: Pub<rt_core::frames::SaCommand>,
+    status: Sub<AgentStatus>,
+    seq: u64,
+    ids: rt_core::requests::IdSource,
+    /// Newest progress seen (any mission).
+    pub last: Option<rt_core::frames::MissionProgress>,
+}
+
+impl SaConsole {
+    /// Opens the ports on `robot`'s SA services.
+    pub fn open(robot: &str) -> Result<Self> {
+        use rt_core::services::{
+            MissionProgressTopic, MissionTopic, SaCommandTopic, SaStatusTopic,
+        };
+        let node = services::node(&format!("sa-console-{}", std::process::id()))?;
+        Ok(Self {
+            missions: services::publisher::<MissionTopic>(&node, robot)?,
+            progress: services::subscriber::<MissionProgressTopic>(&node, robot)?,
+            commands: services::publisher::<SaCommandTopic>(&node, robot)?,
+            status: services::subscriber::<SaStatusTopic>(&node, robot)?,
+            _node: node,
+            seq: 0,
+            ids: rt_core::requests::IdSource::new(),
+            last: None,
+        })
+    }
+
+    /// Waits up to `timeout` for the SA's status: an error naming the command that starts
+    /// it otherwise.
+    pub fn wait_for_sa(&mut self, timeout: Duration) -> Result<()> {
+        let start = Instant::now();
+        loop {
+            if services::take_newest(&self.status).is_some() {
+                return Ok(());
+            }
+            if start.elapsed() > timeout {
+                bail!(
+                    "the Supervisory Agent publishes no status within {:.0} s: is `supervisor run` (or `robot sim`) running for this robot?",
+                    timeout.as_secs_f64()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// The newest progress waiting (older ones dropped).
+    pub fn poll(&mut self) -> Option<rt_core::frames::MissionProgress> {
+        if let Some(p) = services::take_newest(&self.progress) {
+            self.last = Some(p);
+        }
+        self.last
+    }
+
+    /// Sends an SA command (`kind`, with `mode` for SET_MODE).
+    pub fn command(
+        &mut self,
+        kind: rt_core::requests::SaCmdKind,
+        mode: rt_core::requests::ControlMode,
+    ) -> Result<()> {
+        self.seq += 1;
+        let c = rt_core::frames::SaCommand {
+            header: Header::new(agent::CONSOLE, self.seq, now_ns()),
+            kind: kind.code(),
+            mode: mode.code(),
+            mission_id: 0,
+        };
+        services::publish(&self.commands, c).context("publishing an SA command")?;
+        Ok(())
+    }
+
+    /// Sends `mission` (a fresh id, stamped now) and follows its progress until its final
+    /// state; `progress` gets every change of step or state and about one update a second.
+    pub fn run(
+        &mut self,
+        mission: &crate::mission::MissionFile,
+        mut progress: impl FnMut(&rt_core::frames::MissionProgress),
+    ) -> Result<rt_core::frames::MissionProgress> {
+        use rt_core::requests::MissionState;
+        self.wait_for_sa(Duration::from_secs(10))?;
+        let id = self.ids.next_id();
+        let mut frame = mission.to_frame(id, now_ns(), agent::CONSOLE);
+        let limit = Duration::from_secs_f64(mission.timeout_s) + Duration::from_secs(10);
+        let start = Instant::now();
+        let mut sent: Option<Instant> = None;
+        let mut shown: Option<(u32, u32, Instant)> = None;
+        loop {
+            let seen = self.poll().filter(|p| p.mission_id == id);
+            if seen.is_none() && sent.is_none_or(|t| t.elapsed() > Duration::from_millis(300)) {
+                // Sent again until the SA answers: a sample sent while its subscriber
+                // connects can be lost; the SA takes each id once.
+                self.seq += 1;
+                frame.header = Header::new(agent::CONSOLE, self.seq, now_ns());
+                services::publish(&self.missions, frame).context("publishing the mission")?;
+                sent = Some(Instant::now());
+            }
+            if let Some(p) = seen {
+                let changed = shown.is_none_or(|(step, state, at)| {
+                    step != p.step || state != p.state || at.elapsed() > Duration::from_secs(1)
+                });
+                if changed {
+                    progress(&p);
+                    shown = Some((p.step, p.state, Instant::now()));
+                }
+                if MissionState::try_from(p.state).is_ok_and(MissionState::is_final) {
+                    return Ok(p);
+                }
+            }
+            if start.elapsed() > limit {
+                bail!(
+                    "no final report from the Supervisory Agent within {:.0} s",
+                    limit.as_secs_f64()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+}
+
+/// One line for a mission's progress, in the operator's words.
+pub fn progress_line(
+    p: &rt_core::frames::MissionProgress,
+    steps: &[crate::mission::Step],
+) -> String {
+    use rt_core::requests::{ControlMode, MissionState};
+    let state = MissionState::try_from(p.state).map_or("?", MissionState::name);
+    let step = steps.get(p.step as usize).map_or_else(String::new, |s| {
+        format!(" step {}/{} ({})", p.step + 1, p.count, s.describe())
+    });
+    let mut line = format!(
+        "mission{step}: {state}  [{} mode]",
+        ControlMode::try_from(p.control).map_or("?", ControlMode::name)
+    );
+    if p.base_pose[0].is_finite() {
+        line += &format!(
+            "  base ({:+.3}, {:+.3}, {:+.1}°)",
+            p.base_pose[0],
+            p.base_pose[1],
+            p.base_pose[2].to_degrees()
+        );
+    }
+    if p.point[0].is_finite() {
+        line += &format!(
+            "  target ({:.3}, {:.3}, {:.3})",
+            p.point[0], p.point[1], p.point[2]
+        );
+    }
+    if p.distance.is_finite() {
+        line += &format!("  distance {:.1} mm", p.distance * 1e3);
+    }
+    if p.new_position[0].is_finite() {
+        line += &format!(
+            "  New Position ({:.3}, {:.3}, {:.1}°)",
+            p.new_position[0],
+            p.new_position[1],
+            p.new_position[2].to_degrees()
+        );
+    }
+    line
+}
+
+/// The end of a mission, in the operator's words: "done", or "Mission impossible: why".
+pub fn final_line(p: &rt_core::frames::MissionProgress, steps: &[crate::mission::Step]) -> String {
+    use rt_core::requests::MissionState;
+    let state = MissionState::try_from(p.state).unwrap_or(MissionState::None);
+    let at = steps.get(p.step as usize).map_or_else(String::new, |s| {
+        format!(" at step {} ({})", p.step + 1, s.describe())
+    });
+    let who = if p.agent != 0 {
+        format!(" [{}]", crate::agent::agent_name(p.agent))
+    } else {
+        String::new()
+    };
+    match state {
+        MissionState::Done => format!("mission done in {:.1} s", p.elapsed),
+        MissionState::Impossible => format!(
+            "Mission impossible{at}: {} ({}){who}",
+            detail_name(p.detail),
+            outcome_name(p.outcome)
+        ),
+        _ => format!(
+            "mission {}{at} after {:.1} s: {} ({}){who}",
+            state.name(),
+            p.elapsed,
+            outcome_name(p.outcome),
+            detail_name(p.detail)
+        ),
+    }
+}

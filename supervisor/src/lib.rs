@@ -1,8 +1,12 @@
-//! The Supervisory Agent's side of the controller: for now the operator console (shell
-//! commands that send targets and requests and follow the published state). Mission
-//! decision and the cooperative mission of paper §7.2 come with their issue. It depends
-//! on `rt-core` only and talks to the other agents through services; the `robot`
-//! launcher that starts every process is its own crate.
+//! The Supervisory Agent's side of the controller (paper §4, §6.5): the agent itself
+//! ([`agent`]: supervision of the other agents, the mission decision, missions run as
+//! requests to PLARA and PLMRA), missions as files ([`mission`]), the operator console's
+//! shell commands ([`console`]) and the `supervisor` process ([`cli`]). It depends on
+//! `rt-core` only and talks to the other agents through services; the `robot` launcher
+//! that starts every process is its own crate.
 #![warn(missing_docs)]
 
+pub mod agent;
+pub mod cli;
 pub mod console;
+pub mod mission;

@@ -173,6 +173,10 @@ codes! {
         /// PLARA: LOCATE(object k, or all when k = 0): capture at Left and Right, 2D and 3D
         /// extraction; the points go out on `plara/objects`, the report carries object k.
         Locate = 30 => "locate",
+        /// PLARA: CAPTURE(position: 0 Left, 1 Right, 2 here): the arm to the capture
+        /// position, one frame taken there at rest, its 2D forms; the report carries the
+        /// count and the first form's (u, v).
+        Capture = 31 => "capture",
     }
 }
 
@@ -184,7 +188,7 @@ impl RequestKind {
             RequestKind::MoveGripperPose => 16,
             RequestKind::MoveJoints => 6,
             RequestKind::None | RequestKind::GripperOpen | RequestKind::GripperClose => 0,
-            RequestKind::Cancel | RequestKind::Locate => 1,
+            RequestKind::Cancel | RequestKind::Locate | RequestKind::Capture => 1,
         }
     }
 }
@@ -277,6 +281,120 @@ codes! {
         /// LOCATE: no frame taken at rest at the capture pose came in time (the newest is
         /// older than the capture pose, or the robot moved during the exposure).
         FrameBeforePose = 42 => "no frame taken at the capture pose",
+        /// A check-only request: the target is reachable from where the base stands.
+        InWorkspace = 50 => "reachable from where the base stands",
+        /// A check-only request: the target is reachable after a base move to the New
+        /// Position in the result.
+        NeedsBaseMove = 51 => "reachable after a base move",
+        /// An operative layer runs without realtime priority (SCHED_FIFO and mlockall).
+        NotRealtime = 52 => "an operative layer does not run realtime",
+        /// An agent's sensor data is stale (a card silent, the laser stale).
+        SensorsStale = 53 => "an agent's sensors are stale",
+        /// The Supervisory Agent's control mode does not take missions (direct, shared).
+        ModeRefuses = 54 => "the control mode takes no missions",
+        /// The operator took over (traded mode): the mission waits for the hand-back.
+        OperatorTookOver = 55 => "the operator took over",
+        /// Another mission runs.
+        Busy = 56 => "another mission runs",
+        /// The mission has no step, too many, or a step's values are out of range.
+        BadMission = 57 => "the mission is malformed",
+        /// A reach step names an object no earlier locate step located.
+        NotLocated = 58 => "the object was not located first",
+    }
+}
+
+codes! {
+    /// What one step of a [`Mission`](crate::frames::Mission) does.
+    MissionAction, "mission action" {
+        /// Nothing (an unused step).
+        None = 0 => "none",
+        /// LOCATE object k (paper Fig. 9: Left, capture, Right, capture, 2D, 3D).
+        Locate = 1 => "locate object",
+        /// Reach object k (located before) with the end-effector: feasibility, then the
+        /// arm alone or a base move to a New Position first.
+        Reach = 2 => "reach object",
+        /// Drive the base to a pose of R_A.
+        GoTo = 3 => "go to base pose",
+        /// Move Gripper(point), with a base move first when the point needs one.
+        MoveGripper = 4 => "move gripper",
+        /// Open the gripper.
+        GripperOpen = 5 => "open gripper",
+        /// Close the gripper.
+        GripperClose = 6 => "close gripper",
+        /// Capture an image at a capture position and extract its 2D forms.
+        Capture = 7 => "capture",
+        /// Wait a given time.
+        Wait = 8 => "wait",
+        /// The joints to a target.
+        Joints = 9 => "move joints",
+    }
+}
+
+codes! {
+    /// Where a mission stands (`state` of a [`MissionProgress`](crate::frames::MissionProgress)).
+    MissionState, "mission state" {
+        /// No mission.
+        None = 0 => "none",
+        /// Being checked: agents' health, then its targets' feasibility.
+        Checking = 1 => "checking",
+        /// A step runs.
+        Running = 2 => "running",
+        /// Traded mode: the operator took over; the mission resumes on hand-back.
+        Paused = 3 => "paused (operator in control)",
+        /// Every step done.
+        Done = 4 => "done",
+        /// Refused before its motion: an agent missing or unhealthy, or a target
+        /// infeasible (the detail says why). Nothing moved for it.
+        Impossible = 5 => "Mission impossible",
+        /// A step failed (its report's outcome and detail say why); the robot stopped.
+        Failed = 6 => "failed",
+        /// Aborted by the operator or by an agent's loss; the robot stopped.
+        Aborted = 7 => "aborted",
+    }
+}
+
+impl MissionState {
+    /// True for the states a mission ends in.
+    pub const fn is_final(self) -> bool {
+        matches!(
+            self,
+            MissionState::Done
+                | MissionState::Impossible
+                | MissionState::Failed
+                | MissionState::Aborted
+        )
+    }
+}
+
+codes! {
+    /// The control modes of paper §3, as the Supervisory Agent holds them.
+    ControlMode, "control mode" {
+        /// Not reported.
+        None = 0 => "none",
+        /// Supervisory: the operator gives targets and missions only.
+        Supervisory = 1 => "supervisory",
+        /// Direct: the operator drives base velocity and joint velocities; no missions.
+        Direct = 2 => "direct",
+        /// Traded: a mission runs; the operator may take over at any moment and hand back.
+        Traded = 3 => "traded",
+        /// Shared: the operator's base velocity passes through the obstacle avoidance.
+        Shared = 4 => "shared",
+    }
+}
+
+codes! {
+    /// Kinds of an [`SaCommand`](crate::frames::SaCommand).
+    SaCmdKind, "SA command kind" {
+        /// Nothing (ignored).
+        None = 0 => "none",
+        /// Switch the control mode (refused while a mission runs, except to traded).
+        SetMode = 1 => "set mode",
+        /// Traded mode: the operator takes over; the running step stops, the mission waits.
+        TakeOver = 2 => "take over",
+        /// Traded mode: the operator hands back; the mission resumes from where the robot is.
+        HandBack = 3 => "hand back",
+        /// Abort the mission; base and arm stop.
+        Abort = 4 => "abort",
     }
 }
 
@@ -308,6 +426,10 @@ mod tests {
         round_trip(FrameRef::ALL);
         round_trip(Outcome::ALL);
         round_trip(Detail::ALL);
+        round_trip(MissionAction::ALL);
+        round_trip(MissionState::ALL);
+        round_trip(ControlMode::ALL);
+        round_trip(SaCmdKind::ALL);
         assert_eq!(
             RequestKind::try_from(6),
             Err(UnknownCode {

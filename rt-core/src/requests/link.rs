@@ -298,6 +298,28 @@ pub fn report_from(reports: &Sub<Report>, requester: u32, id: u64) -> Option<Rep
     found
 }
 
+/// Steps an agent every `period` at absolute times until `stop` is set (a late step moves
+/// the schedule on rather than bursting): the loop of the piloting agents and the
+/// Supervisory Agent, which decide while the operative loops run the motion.
+pub fn step_until<A>(
+    agent: &mut A,
+    period: std::time::Duration,
+    mut step: impl FnMut(&mut A),
+    stop: &std::sync::atomic::AtomicBool,
+) {
+    let mut next = std::time::Instant::now();
+    while !stop.load(std::sync::atomic::Ordering::Acquire) {
+        step(agent);
+        next += period;
+        let now = std::time::Instant::now();
+        if next > now {
+            std::thread::sleep(next - now);
+        } else {
+            next = now;
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -20,12 +20,13 @@ pub mod link;
 pub mod tracker;
 
 pub use codes::{
-    ArmCmdKind, BaseCmdKind, Detail, FrameRef, Mode, Outcome, PlanState, RequestKind, UnknownCode,
+    ArmCmdKind, BaseCmdKind, ControlMode, Detail, FrameRef, MissionAction, MissionState, Mode,
+    Outcome, PlanState, RequestKind, SaCmdKind, UnknownCode,
 };
 pub use lease::{Lease, LeasedCommand, TARGET_RENEW_NS};
 pub use link::{
     Client, IdSource, PEER_TIMEOUT_NS, REPORT_GRACE_NS, REQUEST_MAX_AGE_NS, RESEND_PERIOD_NS,
-    STATUS_PERIOD_NS, Server, check_request, report_for, report_from,
+    STATUS_PERIOD_NS, Server, check_request, report_for, report_from, step_until,
 };
 pub use tracker::{Arrival, ENDED_MEMORY, REPORTS_PER_CYCLE, RequestTracker};
 

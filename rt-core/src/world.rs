@@ -7,9 +7,9 @@
 //! The worlds shipped in `worlds/` are compiled in ([`EMBEDDED_WORLDS`]), so a fresh
 //! clone runs without paths.
 
+use crate::config::BaseGeometry;
 use crate::geometry::{Obb, Vec2};
-use rt_core::config::BaseGeometry;
-use rt_core::odometry::{Pose2, wrap_angle};
+use crate::odometry::{Pose2, wrap_angle};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
@@ -35,7 +35,7 @@ pub const MAX_COORD: f64 = 1000.0;
 
 /// Why a world file was refused: which file, which key, and why (the knowledge base's
 /// error type: one shape for every configuration file).
-pub type WorldError = rt_core::config::ConfigError;
+pub type WorldError = crate::config::ConfigError;
 
 /// A straight wall (SI).
 #[derive(Debug, Clone, PartialEq)]
@@ -170,26 +170,43 @@ impl World {
 
     /// Checks that the robot's outline at the start pose is clear of every obstacle.
     pub fn check_start(&self, base: &BaseGeometry) -> Result<(), WorldError> {
-        let s = self.start;
+        match self.outline_overlap(base, self.start) {
+            None => Ok(()),
+            Some(what) => Err(WorldError {
+                file: self.source.clone(),
+                key: "start".into(),
+                reason: format!("the robot's outline at the start pose overlaps {what}"),
+            }),
+        }
+    }
+
+    /// The name of an obstacle the base outline overlaps at `pose`, if any.
+    pub fn outline_overlap(&self, base: &BaseGeometry, pose: Pose2) -> Option<String> {
         let outline = Obb::outline(
-            s.x,
-            s.y,
-            s.theta,
+            pose.x,
+            pose.y,
+            pose.theta,
             base.outline_front,
             base.outline_rear,
             base.outline_half_width,
         );
-        match self.obstacles.iter().position(|o| o.overlaps(&outline)) {
-            None => Ok(()),
-            Some(i) => Err(WorldError {
-                file: self.source.clone(),
-                key: "start".into(),
-                reason: format!(
-                    "the robot's outline at the start pose overlaps {}",
-                    self.obstacle_name(i)
-                ),
-            }),
-        }
+        self.obstacles
+            .iter()
+            .position(|o| o.overlaps(&outline))
+            .map(|i| self.obstacle_name(i))
+    }
+
+    /// The smallest axis-aligned rectangle ([x_min, y_min], [x_max, y_max]) holding every
+    /// wall (m); `None` for a world without walls (unbounded).
+    pub fn bounds(&self) -> Option<(Vec2, Vec2)> {
+        let mut it = self.walls.iter().flat_map(|w| [w.from, w.to]);
+        let first = it.next()?;
+        Some(it.fold((first, first), |(lo, hi), p| {
+            (
+                [lo[0].min(p[0]), lo[1].min(p[1])],
+                [hi[0].max(p[0]), hi[1].max(p[1])],
+            )
+        }))
     }
 
     /// Every obstacle as an oriented rectangle: walls, then boxes, then solid objects.
@@ -455,7 +472,7 @@ mod raw {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rt_core::config::KnowledgeBase;
+    use crate::config::KnowledgeBase;
 
     fn parse(text: &str) -> Result<World, WorldError> {
         World::parse(text, Path::new("w.toml"))
