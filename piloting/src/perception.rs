@@ -19,6 +19,7 @@
 //!   [`HIT`], a crossing beam subtracts [`MISS`], within ±[`COUNT_MAX`]. One reading
 //!   decides an unknown cell; a settled cell needs several contrary readings to change.
 
+use rt_core::geometry::Obb;
 use rt_core::config::{BaseGeometry, KnowledgeBase, LaserConfig, SonarConfig};
 use rt_core::frames::{LaserScan, SONAR_COUNT, SonarRing};
 use rt_core::odometry::Pose2;
@@ -451,9 +452,45 @@ pub struct Perception {
     sonar_pose: Pose2,
     laser: LaserMemory,
     grid: OccupancyGrid,
+    /// The known map of the site (walls, furniture), kept occupied in the grid: what
+    /// the sensors cannot see from here (a table's far side) still counts for placement.
+    map: Vec<Obb>,
 }
 
 impl Perception {
+    /// Gives PLMRA the site's known map: every rectangle is marked occupied in the grid
+    /// now and each time the grid scrolls.
+    pub fn set_map(&mut self, map: Vec<Obb>) {
+        self.map = map;
+        self.apply_map();
+    }
+
+    fn apply_map(&mut self) {
+        let ([x0, y0], [x1, y1]) = self.grid.bounds();
+        for o in &self.map {
+            let c = o.corners();
+            let (lo_x, hi_x) = c.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p[0]), b.max(p[0])));
+            let (lo_y, hi_y) = c.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p[1]), b.max(p[1])));
+            let (lo_x, hi_x, lo_y, hi_y) = (lo_x.max(x0), hi_x.min(x1), lo_y.max(y0), hi_y.min(y1));
+            let mut y = (lo_y / OCCUPANCY_CELL).floor() * OCCUPANCY_CELL + 0.5 * OCCUPANCY_CELL;
+            while y <= hi_y {
+                let mut x = (lo_x / OCCUPANCY_CELL).floor() * OCCUPANCY_CELL + 0.5 * OCCUPANCY_CELL;
+                while x <= hi_x {
+                    if o.contains([x, y]) {
+                        self.grid.set_cell(x, y, Cell::Occupied);
+                    }
+                    x += OCCUPANCY_CELL;
+                }
+                y += OCCUPANCY_CELL;
+            }
+        }
+    }
+
+    fn recentre(&mut self, pose: Pose2) {
+        if self.grid.recentre(pose.x, pose.y) && !self.map.is_empty() {
+            self.apply_map();
+        }
+    }
     /// Sensor processing for the sonar and laser of the knowledge base; the grid (its only
     /// large allocation) is made here, centred on the origin of R_A.
     pub fn new(kb: &KnowledgeBase) -> Self {
@@ -464,6 +501,7 @@ impl Perception {
             sonar_pose: Pose2::default(),
             laser: LaserMemory::new(&kb.laser),
             grid: OccupancyGrid::new(0.0, 0.0),
+            map: Vec::new(),
         }
     }
 
@@ -471,7 +509,7 @@ impl Perception {
     pub fn update_sonar(&mut self, ring: &SonarRing, pose: Pose2) {
         self.sonar = ring.ranges;
         self.sonar_pose = pose;
-        self.grid.recentre(pose.x, pose.y);
+        self.recentre(pose);
         self.grid
             .integrate_sonar(&self.sonar_cfg, &ring.ranges, pose);
     }
@@ -482,7 +520,7 @@ impl Perception {
         if !self.laser.update(&self.laser_cfg, scan, pose, now_ns) {
             return false;
         }
-        self.grid.recentre(pose.x, pose.y);
+        self.recentre(pose);
         self.grid.integrate_scan(&self.laser_cfg, scan, pose);
         true
     }

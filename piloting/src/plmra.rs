@@ -124,6 +124,12 @@ impl Plmra {
         Some(rigid_inverse(&a_t_f) * base_transform(&self.kb.base, pose))
     }
 
+    /// Gives PLMRA the site's known map (walls and furniture as rectangles of R_A), kept
+    /// occupied in its grid for base placement, beyond what the sensors see.
+    pub fn set_map(&mut self, map: Vec<rt_core::geometry::Obb>) {
+        self.perception.set_map(map);
+    }
+
     /// The sensor processing (obstacle points, occupancy grid).
     pub fn perception(&self) -> &Perception {
         &self.perception

@@ -43,6 +43,11 @@ pub struct Cli {
     /// Robot id (part of every service name), overriding the knowledge base.
     #[arg(long, value_name = "ID")]
     pub robot: Option<String>,
+    /// The site's known map for PLMRA's base placement: a world (a shipped name or a world
+    /// file) whose walls, boxes and solid objects count as occupied even where the sensors
+    /// have not seen them (a table's far side). Without it, unseen cells count as free.
+    #[arg(long, value_name = "WORLD")]
+    pub map: Option<String>,
 }
 
 /// Runs one agent until `stop`, stepping every [`STEP`] at absolute times.
@@ -86,12 +91,31 @@ pub fn main_with_args(args: Vec<OsString>) -> anyhow::Result<()> {
         kb.robot_id,
         kb.source.display()
     );
+    let map = cli
+        .map
+        .as_deref()
+        .map(rt_core::world::World::resolve)
+        .transpose()?;
+    if let Some(w) = &map {
+        println!(
+            "PLMRA's known map: world `{}` ({} obstacles)",
+            w.name,
+            w.obstacles().len()
+        );
+    }
     let base = {
         let (kb, stop) = (kb.clone(), Arc::clone(&stop));
+        let map = map.map(|w| w.obstacles().to_vec());
         move || {
             run_agent(
                 "plmra",
-                |n| Plmra::open(n, &kb),
+                |n| {
+                    let mut p = Plmra::open(n, &kb)?;
+                    if let Some(m) = map {
+                        p.set_map(m);
+                    }
+                    Ok(p)
+                },
                 Plmra::step,
                 Plmra::shutdown,
                 &stop,

@@ -643,7 +643,13 @@ fn sim(
     base_args.extend(common.iter().cloned());
     let mut arm_args = vec!["operative".to_string(), "arm".into()];
     arm_args.extend(common.iter().cloned());
-    let mut piloting_args = vec!["piloting".to_string(), "both".into()];
+    // PLMRA knows the site's map (the world's walls and furniture), as a lab's robot would.
+    let mut piloting_args = vec![
+        "piloting".to_string(),
+        "both".into(),
+        "--map".into(),
+        world_name.into(),
+    ];
     piloting_args.extend(common.iter().cloned());
     let mut sa_args = vec!["supervisor".to_string(), "run".into()];
     sa_args.extend(common.iter().cloned());

@@ -14,7 +14,7 @@ use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
 /// The worlds shipped with the simulator: (name, TOML text).
-pub const EMBEDDED_WORLDS: [(&str, &str); 5] = [
+pub const EMBEDDED_WORLDS: [(&str, &str); 8] = [
     ("open_floor", include_str!("../../worlds/open_floor.toml")),
     (
         "corridor_box",
@@ -26,6 +26,9 @@ pub const EMBEDDED_WORLDS: [(&str, &str); 5] = [
     ),
     ("table_near", include_str!("../../worlds/table_near.toml")),
     ("table_far", include_str!("../../worlds/table_far.toml")),
+    ("bench_near", include_str!("../../worlds/bench_near.toml")),
+    ("counter_far", include_str!("../../worlds/counter_far.toml")),
+    ("wide_table", include_str!("../../worlds/wide_table.toml")),
 ];
 
 /// Largest number of walls, boxes and solid objects together.

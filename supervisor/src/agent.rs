@@ -126,10 +126,19 @@ struct Run {
     agent: u32,
 }
 
+/// A sensor flag (card silent or faulted, laser stale) counts against an operative layer
+/// once it has stood this long (ns): one late CAN frame on a loaded PC is not a fault.
+pub const SENSOR_FLAG_HOLD_NS: u64 = 500_000_000;
+
+/// The state flags that say an operative layer's sensors are not to be trusted.
+const SENSOR_FLAGS: u32 = status::CARD_SILENT | status::CARD_FAULT | status::LASER_STALE;
+
 /// What the SA knows of one agent.
 #[derive(Debug, Default, Clone, Copy)]
 struct Seen {
     status: Option<(AgentStatus, u64)>,
+    /// Since when the state shows a sensor flag without a break.
+    flagged_since: Option<u64>,
 }
 
 /// The Supervisory Agent with its ports.
@@ -286,9 +295,11 @@ impl Supervisor {
     fn sense(&mut self, now: u64) {
         if let Some(s) = services::take_newest(&self.base_state) {
             self.base = Some((s, now));
+            note_flags(&mut self.olmra, s.flags, now);
         }
         if let Some(s) = services::take_newest(&self.arm_state) {
             self.arm = Some((s, now));
+            note_flags(&mut self.olara, s.flags, now);
         }
         for (sub, seen) in [
             (&self.base_status, &mut self.olmra),
@@ -353,10 +364,13 @@ impl Supervisor {
                 if flags & status::ESTOP_LATCHED != 0 || st.mode == Mode::Estop {
                     return Err(Detail::EstopLatched);
                 }
-                if flags & (status::CARD_SILENT | status::CARD_FAULT) != 0 {
+                let held = seen
+                    .flagged_since
+                    .is_some_and(|t| now.saturating_sub(t) >= SENSOR_FLAG_HOLD_NS);
+                if held && flags & (status::CARD_SILENT | status::CARD_FAULT) != 0 {
                     return Err(Detail::CardNotReady);
                 }
-                if id == agent::OLMRA && flags & status::LASER_STALE != 0 {
+                if held && id == agent::OLMRA && flags & status::LASER_STALE != 0 {
                     return Err(Detail::SensorsStale);
                 }
                 if self.require_realtime && st.realtime == 0 {
@@ -1193,6 +1207,14 @@ impl Supervisor {
         };
         let who = r.header.sender;
         self.abort(now, state, o, why, who);
+    }
+}
+
+fn note_flags(seen: &mut Seen, flags: u32, now: u64) {
+    if flags & SENSOR_FLAGS == 0 {
+        seen.flagged_since = None;
+    } else if seen.flagged_since.is_none() {
+        seen.flagged_since = Some(now);
     }
 }
 
