@@ -19,9 +19,9 @@
 //!   [`HIT`], a crossing beam subtracts [`MISS`], within ±[`COUNT_MAX`]. One reading
 //!   decides an unknown cell; a settled cell needs several contrary readings to change.
 
-use rt_core::geometry::Obb;
 use rt_core::config::{BaseGeometry, KnowledgeBase, LaserConfig, SonarConfig};
 use rt_core::frames::{LaserScan, SONAR_COUNT, SonarRing};
+use rt_core::geometry::Obb;
 use rt_core::odometry::Pose2;
 use rt_core::sensing::{LaserMemory, NO_ECHO_MARGIN, ObstacleSet, outline_distance, sonar_points};
 
@@ -469,8 +469,16 @@ impl Perception {
         let ([x0, y0], [x1, y1]) = self.grid.bounds();
         for o in &self.map {
             let c = o.corners();
-            let (lo_x, hi_x) = c.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p[0]), b.max(p[0])));
-            let (lo_y, hi_y) = c.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p[1]), b.max(p[1])));
+            let (lo_x, hi_x) = c
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
+                    (a.min(p[0]), b.max(p[0]))
+                });
+            let (lo_y, hi_y) = c
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
+                    (a.min(p[1]), b.max(p[1]))
+                });
             let (lo_x, hi_x, lo_y, hi_y) = (lo_x.max(x0), hi_x.min(x1), lo_y.max(y0), hi_y.min(y1));
             let mut y = (lo_y / OCCUPANCY_CELL).floor() * OCCUPANCY_CELL + 0.5 * OCCUPANCY_CELL;
             while y <= hi_y {

@@ -1000,7 +1000,6 @@ impl Supervisor {
         run.index += 1;
         run.phase = Phase::Start;
         run.step_started_ns = now;
-        run.new_position = None;
         if run.index >= run.steps.len() {
             return self.finish(now, MissionState::Done, Outcome::Done, Detail::None, 0);
         }
@@ -1015,6 +1014,8 @@ impl Supervisor {
         tracing::info!("SA: step {}/{total}: {}", run_index + 1, s.describe());
         if let Some(r) = &mut self.run {
             r.step_started_ns = now;
+            // The progress keeps the last New Position until the next step starts.
+            r.new_position = None;
         }
         let deadline = self.step_deadline(now).min(deadline);
         let phase = match s.action {
@@ -1202,6 +1203,10 @@ impl Supervisor {
         }
         let state = if why == Detail::PeerMissing {
             MissionState::Aborted
+        } else if o == Outcome::Rejected {
+            // Refused without motion (a silent camera, a target out of range): the step
+            // cannot be done from here, which is "Mission impossible".
+            MissionState::Impossible
         } else {
             MissionState::Failed
         };
