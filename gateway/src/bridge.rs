@@ -7,8 +7,8 @@ use crate::clock::to_local;
 use crate::envelope::{self, DecodeError, Kind};
 use iceoryx2::node::Node;
 use rt_core::frames::{
-    AgentStatus, ArmCommand, ArmState, BaseCommand, BaseState, LaserScan, PlantTruth, Report,
-    Request, SonarRing, TestImage, link_drop,
+    AgentStatus, ArmCommand, ArmState, BaseCommand, BaseState, CameraFrame, LaserScan, Mission,
+    MissionProgress, PlantTruth, Report, Request, SaCommand, SonarRing, TestImage, link_drop,
 };
 use rt_core::services::{self, Ipc, Pub, ServiceError, Sub, Topic};
 use rt_core::services::{
@@ -16,6 +16,9 @@ use rt_core::services::{
     BaseReportTopic, BaseStateTopic, BaseStatusTopic, LaserTopic, PlantTruthTopic,
     PlaraReportTopic, PlaraRequestTopic, PlaraStatusTopic, PlmraReportTopic, PlmraRequestTopic,
     PlmraStatusTopic, SonarTopic, TestImageTopic,
+};
+use rt_core::services::{
+    CameraTopic, MissionProgressTopic, MissionTopic, SaCommandTopic, SaStatusTopic,
 };
 
 /// What a topic is to the link: it decides who may send it and what is checked on receipt.
@@ -25,7 +28,7 @@ pub enum TopicClass {
     Command,
     /// Requests to the piloting agents.
     Request,
-    /// Missions to the Supervisory Agent (none yet: issue 11 and later).
+    /// Missions and operator commands to the Supervisory Agent.
     Mission,
     /// State and sensor frames of the robot.
     State,
@@ -100,6 +103,10 @@ wire!(PlantTruth);
 wire!(Request, deadline_ns);
 wire!(Report);
 wire!(TestImage);
+wire!(CameraFrame);
+wire!(Mission, deadline_ns);
+wire!(MissionProgress);
+wire!(SaCommand);
 
 /// The frame's bytes.
 pub fn as_bytes<T: WireFrame>(v: &T) -> &[u8] {
@@ -141,6 +148,11 @@ pub const TOPIC_CLASSES: &[(&str, TopicClass)] = &[
     ("plara/status", TopicClass::Status),
     ("plmra/status", TopicClass::Status),
     ("test/image", TopicClass::State),
+    ("camera/image", TopicClass::State),
+    ("sa/mission", TopicClass::Mission),
+    ("sa/command", TopicClass::Mission),
+    ("sa/progress", TopicClass::Report),
+    ("sa/status", TopicClass::Status),
 ];
 
 /// Every bridgeable topic path.
@@ -163,6 +175,11 @@ pub const TOPICS: &[&str] = &[
     "plara/status",
     "plmra/status",
     "test/image",
+    "camera/image",
+    "sa/mission",
+    "sa/command",
+    "sa/progress",
+    "sa/status",
 ];
 
 /// The class of a topic path, if it is bridgeable.
@@ -423,6 +440,11 @@ macro_rules! by_path {
             "plara/status" => Some($f::<PlaraStatusTopic>($($args),*)),
             "plmra/status" => Some($f::<PlmraStatusTopic>($($args),*)),
             "test/image" => Some($f::<TestImageTopic>($($args),*)),
+            "camera/image" => Some($f::<CameraTopic>($($args),*)),
+            "sa/mission" => Some($f::<MissionTopic>($($args),*)),
+            "sa/command" => Some($f::<SaCommandTopic>($($args),*)),
+            "sa/progress" => Some($f::<MissionProgressTopic>($($args),*)),
+            "sa/status" => Some($f::<SaStatusTopic>($($args),*)),
             _ => None,
         }
     };

@@ -12,7 +12,7 @@ pub fn offboard_put_keys(robot: &str) -> Vec<String> {
     vec![
         format!("robuter/{robot}/*/command"),
         format!("robuter/{robot}/*/request"),
-        format!("robuter/{robot}/mission/**"),
+        format!("robuter/{robot}/sa/mission"),
         heartbeat_key(robot, Side::Offboard),
     ]
 }
