@@ -302,6 +302,15 @@ impl BaseRig {
         }
     }
 
+    /// A shared-mode command: (v, ω) through the obstacle avoidance.
+    pub fn shared(&mut self, v: f64, omega: f64) -> BaseCommand {
+        BaseCommand {
+            v,
+            omega,
+            ..self.command(BaseCmdKind::Shared.code())
+        }
+    }
+
     pub fn send(&mut self, cmd: BaseCommand) {
         self.renew = cmd.is_leased().then(|| Lease::sent(cmd, self.now));
         self.io.push_command(cmd);

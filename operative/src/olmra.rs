@@ -119,8 +119,15 @@ pub struct Olmra {
     laser: LaserMemory,
     obstacles: ObstacleSet,
     navigator: Navigator,
+    /// The operator's velocity, in mode DIRECT: as sent (VELOCITY: direct mode) or through
+    /// the obstacle avoidance (SHARED: shared mode).
+    operator: BaseCmdKind,
     cmd_v: f64,
     cmd_omega: f64,
+    /// Shared mode: the filter slowed or steered the command in this cycle, and in how many
+    /// cycles it did since start.
+    shared_limited: bool,
+    shared_limited_cycles: u64,
     target: Pose2,
     target_speed: f64,
     request_id: u64,
@@ -172,8 +179,11 @@ impl Olmra {
             laser: LaserMemory::new(&kb.laser),
             obstacles: ObstacleSet::new(),
             navigator: Navigator::new(&kb.navigation, &kb.base, &kb.safety),
+            operator: BaseCmdKind::Velocity,
             cmd_v: 0.0,
             cmd_omega: 0.0,
+            shared_limited: false,
+            shared_limited_cycles: 0,
             target: initial,
             target_speed: kb.navigation.v_max,
             request_id: 0,
@@ -223,6 +233,18 @@ impl Olmra {
     /// Where the base is with its target.
     pub fn phase(&self) -> TargetPhase {
         self.phase
+    }
+
+    /// Whether the base is in shared mode: mode DIRECT, the operator's velocity through the
+    /// obstacle avoidance.
+    pub fn shared_mode(&self) -> bool {
+        self.core.gate.mode() == Mode::Direct && self.operator == BaseCmdKind::Shared
+    }
+
+    /// The cycles since start in which the shared-mode filter slowed or steered the
+    /// operator's command ([`status::SHARED_LIMITED`] set).
+    pub fn shared_limited_cycles(&self) -> u64 {
+        self.shared_limited_cycles
     }
 
     /// The obstacle points (R_B) used by the last step.
@@ -368,7 +390,9 @@ impl Olmra {
         }
         let (motion, validity) = match kind {
             Ok(BaseCmdKind::None) => return,
-            Ok(BaseCmdKind::Velocity) => (true, self.check_velocity(cmd.v, cmd.omega)),
+            Ok(BaseCmdKind::Velocity | BaseCmdKind::Shared) => {
+                (true, self.check_velocity(cmd.v, cmd.omega))
+            }
             Ok(BaseCmdKind::Target) => (true, check_target(&cmd.target, cmd.max_speed)),
             Ok(BaseCmdKind::Stop | BaseCmdKind::Estop | BaseCmdKind::Reset) => (false, Ok(())),
             Err(e) => (false, Err(Rejection::UnknownKind(e.value))),
@@ -391,9 +415,10 @@ impl Olmra {
                     self.set_target(cmd);
                 }
             }
-            BaseCmdKind::Velocity => {
+            BaseCmdKind::Velocity | BaseCmdKind::Shared => {
                 let stamp_ns = cmd.header.stamp_ns;
                 self.transition(now_ns, Transition::Direct { stamp_ns });
+                self.operator = kind;
                 self.cmd_v = cmd.v;
                 self.cmd_omega = cmd.omega;
                 self.request_id = cmd.request_id;
@@ -467,7 +492,16 @@ impl Olmra {
 
     /// The requested body velocity of the mode, after the proximity rule.
     fn motion(&mut self, now_ns: u64) -> (f64, f64) {
+        self.shared_limited = false;
         let (v, omega) = match self.core.gate.mode() {
+            Mode::Direct if self.operator == BaseCmdKind::Shared => {
+                let s = self
+                    .navigator
+                    .shared(self.cmd_v, self.cmd_omega, &self.obstacles);
+                self.shared_limited = s.limited();
+                self.shared_limited_cycles += u64::from(self.shared_limited);
+                (s.v, s.omega)
+            }
             Mode::Direct => (self.cmd_v, self.cmd_omega),
             Mode::Target if self.navigating() => self.navigate(now_ns),
             _ => (0.0, 0.0),
@@ -617,6 +651,12 @@ impl Olmra {
         }
         if self.laser.stale(now_ns) {
             flags |= status::LASER_STALE;
+        }
+        if self.shared_mode() {
+            flags |= status::SHARED;
+        }
+        if self.shared_limited {
+            flags |= status::SHARED_LIMITED;
         }
         self.state = BaseState {
             header: self.core.next_header(&self.state.header, now_ns),

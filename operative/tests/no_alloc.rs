@@ -1,8 +1,9 @@
 //! No heap allocation inside the operative cycles: both layers run in lockstep with fake
-//! cards and memory io through every mode (direct, target with obstacles, stop, emergency
-//! stop, rejected commands, malformed CAN frames, watchdog) inside `assert_no_alloc`; then
-//! the iceoryx2 io and the simulated CAN bus are measured the same way, operation by
-//! operation, after a warm-up. A positive control proves that an allocation is detected.
+//! cards and memory io through every mode (direct, shared towards obstacles, target with
+//! obstacles, stop, emergency stop, rejected commands, malformed CAN frames, watchdog)
+//! inside `assert_no_alloc`; then the iceoryx2 io and the simulated CAN bus are measured
+//! the same way, operation by operation, after a warm-up. A positive control proves that
+//! an allocation is detected.
 //!
 //! `assert_no_alloc` checks in debug builds only (how `cargo test` builds), per thread.
 
@@ -88,6 +89,25 @@ fn base_in_every_mode(rig: &mut BaseRig, scan: &LaserScan) {
         rig.step();
     }
     rig.steps(60);
+    // Shared mode towards the laser's wall and echoes: the filter slows and steers
+    // (sweeps, steering candidates), then the watchdog again.
+    rig.card.sonar[2] = 0.5;
+    let near = wall_scan(&rig.kb, 0.3);
+    for _ in 0..200 {
+        let mut s = near;
+        s.header.stamp_ns = rig.now;
+        rig.io.set_laser(&s);
+        let c = rig.shared(0.5, 0.1);
+        rig.send(c);
+        rig.step();
+    }
+    assert!(
+        rig.olmra.shared_limited_cycles() > 50,
+        "the shared-mode filter worked: {} cycles",
+        rig.olmra.shared_limited_cycles()
+    );
+    rig.steps(60);
+    rig.card.sonar[2] = rig.kb.sonar.range_max;
     // Target mode with obstacles: a box on the laser, echoes on the sonar belt.
     rig.card.sonar[7] = 0.6;
     rig.card.sonar[8] = 0.7;

@@ -90,6 +90,11 @@ pub mod status {
     pub const LASER_STALE: u32 = 1 << 8;
     /// The lease of the current target expired (its requester stopped renewing it).
     pub const LEASE_EXPIRED: u32 = 1 << 9;
+    /// Shared mode: the base is in mode DIRECT and the operator's velocity passes through
+    /// the obstacle avoidance (a SHARED command, `BaseCmdKind::Shared`).
+    pub const SHARED: u32 = 1 << 10;
+    /// The shared-mode filter slowed or steered the operator's command in this cycle.
+    pub const SHARED_LIMITED: u32 = 1 << 11;
 }
 
 /// States of the two-finger gripper.
@@ -162,9 +167,9 @@ pub struct BaseCommand {
     pub kind: u32,
     /// Reserved, 0.
     pub _reserved: u32,
-    /// Forward speed for VELOCITY (m/s).
+    /// Forward speed for VELOCITY and SHARED (m/s).
     pub v: f64,
-    /// Yaw rate for VELOCITY (rad/s).
+    /// Yaw rate for VELOCITY and SHARED (rad/s).
     pub omega: f64,
     /// Target (X, Y, θ) for TARGET (m, m, rad).
     pub target: [f64; 3],

@@ -59,13 +59,7 @@ impl NavCore {
         obstacles: &ObstacleSet,
         plan: Option<&PlanOutput>,
     ) {
-        self.near_len = 0;
-        for p in obstacles.points() {
-            let (x, y) = (f64::from(p[0]), f64::from(p[1]));
-            if x * x + y * y <= self.near_radius_sq {
-                self.keep([x, y]);
-            }
-        }
+        self.collect_seen(obstacles, self.near_radius_sq);
         let Some(plan) = plan else {
             return;
         };
@@ -75,6 +69,17 @@ impl NavCore {
             let (bx, by) = (c * x + s * y, -s * x + c * y);
             if bx * bx + by * by <= self.near_radius_sq {
                 self.keep([bx, by]);
+            }
+        }
+    }
+
+    /// Starts the working set with the points seen now (R_B) within √`radius_sq` of O_B.
+    pub(super) fn collect_seen(&mut self, obstacles: &ObstacleSet, radius_sq: f64) {
+        self.near_len = 0;
+        for p in obstacles.points() {
+            let (x, y) = (f64::from(p[0]), f64::from(p[1]));
+            if x * x + y * y <= radius_sq {
+                self.keep([x, y]);
             }
         }
     }

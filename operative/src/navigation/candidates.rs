@@ -16,7 +16,7 @@ const CURVATURES: [f64; 7] = [-1.5, -0.75, -0.3, 0.0, 0.3, 0.75, 1.5];
 const ARC_FIRST: f64 = 0.5;
 const ARC_SECOND: f64 = 1.0;
 /// Step along a trajectory candidate between two checks of the outline (m).
-const ARC_STEP: f64 = 0.1;
+pub(super) const ARC_STEP: f64 = 0.1;
 /// How far a trajectory's end must let the base go on straight (m), and the cost of an end
 /// that does not (m of path, at zero).
 const EXTENSION: f64 = 1.0;

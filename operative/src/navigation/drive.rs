@@ -10,7 +10,7 @@ use rt_core::odometry::{Pose2, wrap_angle};
 use std::f64::consts::TAU;
 
 /// The profiles plan with this fraction of a_max and α_max (headroom for the limiter).
-const PLAN_FRACTION: f64 = 0.8;
+pub(super) const PLAN_FRACTION: f64 = 0.8;
 /// Steering gain: ω per radian of heading error while driving (1/s).
 const STEER_GAIN: f64 = 2.0;
 /// Heading errors below this do not reduce v (rad).

@@ -97,12 +97,15 @@ mod drive;
 mod grid;
 mod plan;
 mod search;
+mod shared;
 mod wavefront;
 
 #[cfg(test)]
 mod test_world;
 #[cfg(test)]
 mod tests;
+
+pub use shared::{STEER_AHEAD, STEER_OFFSETS, STEER_PASS, SharedCommand};
 
 pub use plan::{
     PLAN_MAX_AGE, PLAN_POINTS, PlanInput, PlanOutput, Planner, PlannerSummary, PlannerTask,
@@ -543,6 +546,8 @@ pub struct Navigator {
     tracker: NavCore,
     link: PlanLink,
     period: f64,
+    /// Shared mode: the side of the last steering (±1, 0 when none).
+    shared_side: f64,
 }
 
 impl std::fmt::Debug for Navigator {
@@ -576,6 +581,7 @@ impl Navigator {
                 planned_epoch: None,
             },
             period,
+            shared_side: 0.0,
         }
     }
 
@@ -618,6 +624,16 @@ impl Navigator {
     /// velocity when navigation takes over from another mode or after a stop.
     pub fn sync_velocity(&mut self, v: f64, omega: f64) {
         self.tracker.sync_velocity(v, omega);
+    }
+
+    /// Shared mode, one cycle: the operator's body velocity (v, ω), already checked finite
+    /// and within the limits, through the obstacle avoidance of `obstacles` (R_B):
+    /// slowed to stop short of them, bent towards a free nearby curvature when
+    /// its own is blocked (see the `shared` module). Bounded, no allocation; the planner
+    /// is not involved.
+    pub fn shared(&mut self, v: f64, omega: f64, obstacles: &ObstacleSet) -> SharedCommand {
+        self.tracker
+            .shared(v, omega, obstacles, &mut self.shared_side)
     }
 
     /// The state after the last step.

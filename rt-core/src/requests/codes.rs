@@ -124,6 +124,8 @@ codes! {
         Estop = 4 => "estop",
         /// Release a latched emergency stop.
         Reset = 5 => "reset",
+        /// Shared mode: body velocity (v, ω) as VELOCITY, through the obstacle avoidance.
+        Shared = 6 => "shared velocity",
     }
 }
 
