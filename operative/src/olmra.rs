@@ -1,17 +1,27 @@
 //! OLMRA, the operative layer of the mobile base (paper §6.1): one fixed-period cycle that
 //! reads the wheel encoders and the sonar belt from CAN and the laser from its service,
-//! computes the odometry (eq. 3-7), gates the newest commands, drives directly or
-//! navigates to a target avoiding obstacles, applies the safety filter and sends the wheel
-//! speeds to the base card.
+//! computes the odometry (eq. 3-7), gates the newest commands, drives directly, in shared
+//! mode (the operator's velocity through the obstacle avoidance) or navigates to a target
+//! avoiding obstacles, applies the safety filter and sends the wheel speeds to the base
+//! card.
 //!
 //! [`Olmra::step`] does, in order: drain CAN receive → laser → gate the waiting commands →
-//! supervision (watchdog, card) → direct velocity or navigation → safety filter
-//! (proximity, immediate stops) → wheel speeds (curvature-keeping clamp, rate limit) →
-//! send `BASE_CMD` (every `loop_divider` cycles, and at once on an immediate stop) →
-//! publish the [`BaseState`] (and the sonar belt when complete). It never allocates,
-//! locks or blocks; everything is allocated in [`Olmra::new`].
+//! supervision (watchdog, card) → direct velocity, shared-mode filter or navigation →
+//! safety filter (proximity, immediate stops) → wheel speeds (curvature-keeping clamp,
+//! rate limit) → send `BASE_CMD` (every `loop_divider` cycles, and at once on an immediate
+//! stop) → publish the [`BaseState`] (and the sonar belt when complete). It never
+//! allocates, locks or blocks; everything is allocated in [`Olmra::new`].
 //!
 //! Choices made here:
+//! - Shared mode (paper §3.3): a SHARED command carries (v, ω) as VELOCITY, is checked the
+//!   same way and takes the same transition, so the mode is DIRECT and the one command
+//!   watchdog stops it; the layer remembers the kind the operator sent, and the state
+//!   shows [`status::SHARED`]. Each cycle the velocity passes the filter of
+//!   [`Navigator::shared`] (slow to stop `proximity_stop` short along the commanded arc,
+//!   bend up to 30°/m when it is blocked, backing away and free turns allowed), then the
+//!   proximity rule and the wheel ramps as in direct mode; [`status::SHARED_LIMITED`] says
+//!   the filter slowed or steered in this cycle, [`Olmra::shared_limited_cycles`] counts
+//!   those cycles. Switching between direct, shared and target keeps the wheel ramps.
 //! - Requests (see [`rt_core::requests`]): a TARGET is leased and may carry a deadline; it
 //!   ends with one report on `base/report` (DONE, TIMEOUT, OBSTACLE after
 //!   [`BLOCKED_GIVE_UP`] s without a free direction, REJECTED, ABORTED). A lost lease
