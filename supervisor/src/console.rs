@@ -183,6 +183,19 @@ impl Console {
         services::publish(&self.base_cmd, cmd).context("publishing a base command")
     }
 
+    /// Sends a body velocity in shared mode: OLMRA's obstacle avoidance slows and steers
+    /// it and never drives into an obstacle.
+    pub fn send_base_shared(&mut self, v: f64, omega: f64) -> Result<()> {
+        let cmd = BaseCommand {
+            header: self.header(),
+            kind: BaseCmdKind::Shared.code(),
+            v,
+            omega,
+            ..Default::default()
+        };
+        services::publish(&self.base_cmd, cmd).context("publishing a base command")
+    }
+
     /// Sends joint velocities (direct mode).
     pub fn send_arm_velocity(&mut self, qd: [f64; 6]) -> Result<()> {
         let cmd = ArmCommand {

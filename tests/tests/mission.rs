@@ -442,3 +442,46 @@ fn an_unknown_object_or_a_silent_camera_ends_the_mission_with_a_report_and_no_mo
     assert!(joints_moved(&start, &t) < 1e-3, "the arm moved");
     assert!(travel(&start, &t) < 0.002, "the base moved");
 }
+
+#[test]
+fn shared_mode_drives_at_the_table_and_stops_short_without_contact() {
+    let _g = serial();
+    let r = bring_up("shared", "table_far", &[]);
+    let mut w = Watch::new(&r.id);
+    w.wait_truth();
+    let mut sa = SaConsole::open(&r.id).unwrap();
+    sa.wait_for_sa(Duration::from_secs(20)).unwrap();
+    for _ in 0..3 {
+        sa.command(SaCmdKind::SetMode, ControlMode::Shared).unwrap();
+        std::thread::sleep(Duration::from_millis(30));
+    }
+    let p = wait_for::<MissionProgressTopic>(&w.progress, Duration::from_secs(3), |p| {
+        p.control == ControlMode::Shared
+    });
+    assert!(p.is_some(), "the SA shows shared mode");
+    // The operator holds full speed ahead at the table, about 0.9 m ahead of the base.
+    let mut c = Console::open(&r.id).unwrap();
+    let n = node("shared-base");
+    let base = services::subscriber::<BaseStateTopic>(&n, &r.id).unwrap();
+    let mut min_clearance = f64::INFINITY;
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(8) {
+        c.send_base_shared(0.5, 0.0).unwrap();
+        min_clearance = min_clearance.min(w.truth().clearance);
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let t = w.truth();
+    let s = wait_for::<BaseStateTopic>(&base, Duration::from_secs(1), |_| true).unwrap();
+    println!(
+        "shared mode at the table: moved {:.3} m, smallest clearance {:.3} m, contacts {}, v {:.4} m/s",
+        t.base_pose[0], min_clearance, t.contacts, s.v
+    );
+    assert!(t.base_pose[0] > 0.3, "the base drove towards the table");
+    assert_eq!(t.contacts, 0, "the base touched the table");
+    assert!(min_clearance > 0.05, "came within {min_clearance:.3} m");
+    assert!(
+        s.v.abs() < 0.02,
+        "still driving into the table at {:.3} m/s",
+        s.v
+    );
+}
