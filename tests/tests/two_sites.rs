@@ -127,12 +127,9 @@ fn command(seq: u64, stamp_ns: u64) -> BaseCommand {
     }
 }
 
-// Known failure, issue 10 left open: in about half the runs on this 2-CPU machine the
-// robot → operator direction stops carrying frames (the console's base state freezes
-// while the operator's lease renewals still reach the robot), and the demo times out.
-// Run it with `cargo test -p system-tests --test two_sites -- --ignored`.
+// The README's main job over two sites: the Fig. 9 mission (table_far, a base move then
+// the arm), PLARA off-board capturing the camera frames that cross the link.
 #[test]
-#[ignore = "robot → operator frames stall in about half the runs (issue 10, open)"]
 fn the_demo_runs_over_two_sites() {
     let _g = serial();
     let robot = unique_robot("demo2");
