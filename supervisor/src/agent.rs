@@ -1014,8 +1014,9 @@ impl Supervisor {
         tracing::info!("SA: step {}/{total}: {}", run_index + 1, s.describe());
         if let Some(r) = &mut self.run {
             r.step_started_ns = now;
-            // The progress keeps the last New Position until the next step starts.
+            // The progress keeps the last target and New Position until the next step.
             r.new_position = None;
+            r.point = None;
         }
         let deadline = self.step_deadline(now).min(deadline);
         let phase = match s.action {

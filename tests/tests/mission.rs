@@ -485,3 +485,36 @@ fn shared_mode_drives_at_the_table_and_stops_short_without_contact() {
         s.v
     );
 }
+
+#[test]
+fn the_readme_main_job_and_every_shipped_mission_run_to_their_end_from_the_launcher() {
+    let _g = serial();
+    // `robot sim` on embedded defaults is the README's main job: Fig. 9 in table_far.
+    for args in [
+        &[][..],
+        &["--world", "table_near", "--mission", "pick_and_show"][..],
+        &["--world", "corridor_box", "--mission", "corridor_tour"][..],
+    ] {
+        let robot = unique_robot("launch");
+        let mut all = vec!["sim", "--robot", &robot, "--duration", "1"];
+        all.extend_from_slice(args);
+        let mut sim = Proc::robot(ROBOT, &all);
+        let code = sim.wait_exit(Duration::from_secs(300));
+        assert_eq!(
+            code,
+            Some(0),
+            "robot {all:?}: the mission failed or timed out"
+        );
+    }
+    // A broken mission file stops the launcher before anything starts.
+    let bad = std::env::temp_dir().join(format!("bad-mission-{}.toml", std::process::id()));
+    std::fs::write(&bad, "[mission]\nname = \"bad\"\n[[step]]\ndo = \"fly\"\n").unwrap();
+    let out = std::process::Command::new(ROBOT)
+        .args(["sim", "--mission", bad.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let _ = std::fs::remove_file(&bad);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(err.contains("step"), "the error names the key: {err}");
+}
