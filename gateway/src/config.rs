@@ -204,6 +204,9 @@ pub struct SiteConfig {
     /// Test knob: this gateway's clock reads CLOCK_MONOTONIC plus this (s), as if on
     /// another machine; stamps it sends are shifted into that clock.
     pub clock_skew: f64,
+    /// Test knob: this many seconds after start the gateway stops sending heartbeats
+    /// (frames still go): a one-way link loss as the peer sees it; 0: never.
+    pub mute_heartbeats_after: f64,
 }
 
 mod raw {
@@ -348,6 +351,8 @@ mod raw {
         pub inject_delay_ms: f64,
         #[serde(default)]
         pub clock_skew_ms: f64,
+        #[serde(default)]
+        pub mute_heartbeats_after_ms: f64,
     }
 }
 
@@ -586,6 +591,12 @@ impl SiteConfig {
             10_000.0,
         ) * 1e-3;
         let clock_skew = c.range("test.clock_skew_ms", raw.test.clock_skew_ms, -1e9, 1e9) * 1e-3;
+        let mute_heartbeats_after = c.range(
+            "test.mute_heartbeats_after_ms",
+            raw.test.mute_heartbeats_after_ms,
+            0.0,
+            1e9,
+        ) * 1e-3;
         if raw.access.offboard_identity.is_empty() {
             c.fail("access.offboard_identity", "empty");
         }
@@ -614,6 +625,7 @@ impl SiteConfig {
             services,
             inject_delay,
             clock_skew,
+            mute_heartbeats_after,
         };
         match c.first {
             Some(e) => Err(e),

@@ -262,11 +262,15 @@ impl Gateway {
                 "the link is NOT encrypted (zenoh.plaintext): for tests and benches only"
             );
         }
-        if self.cfg.inject_delay > 0.0 || self.cfg.clock_skew != 0.0 {
+        if self.cfg.inject_delay > 0.0
+            || self.cfg.clock_skew != 0.0
+            || self.cfg.mute_heartbeats_after > 0.0
+        {
             tracing::warn!(
-                "test knobs on: injected delay {} ms, clock skew {} ms",
+                "test knobs on: injected delay {} ms, clock skew {} ms, heartbeats muted after {} ms",
                 self.cfg.inject_delay * 1e3,
-                self.cfg.clock_skew * 1e3
+                self.cfg.clock_skew * 1e3,
+                self.cfg.mute_heartbeats_after * 1e3
             );
         }
         while !stop.load(Ordering::Relaxed) {
@@ -321,7 +325,11 @@ impl Gateway {
         if mono >= self.next_heartbeat_ns {
             // The window is trimmed at the heartbeat rate, not at every pass of the loop.
             self.est.expire(self.site_now(mono));
-            self.send_heartbeat();
+            let muted = self.cfg.mute_heartbeats_after > 0.0
+                && mono.saturating_sub(self.started_ns) > ns(self.cfg.mute_heartbeats_after);
+            if !muted {
+                self.send_heartbeat();
+            }
             let period = (1e9 / self.cfg.heartbeat_hz) as u64;
             self.next_heartbeat_ns = (self.next_heartbeat_ns + period).max(mono);
             work += 1;

@@ -20,7 +20,7 @@ use rt_core::services::{
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
-use system_tests::{Proc, SIGKILL, node_in, unique_robot};
+use system_tests::{Proc, SIGKILL, node_in, unique_robot, wait_for};
 
 /// The `robot` binary (launcher and every role), built for the tests.
 const ROBOT: &str = env!("CARGO_BIN_EXE_robot-test");
@@ -658,4 +658,74 @@ fn a_router_and_its_client_carry_the_link_too() {
     .unwrap_or_else(|_| panic!("no link: {}\n{}", s.log("on.log"), s.log("off.log")));
     let (states, cmds) = probe.exchange(Duration::from_secs(2));
     assert!(states > 20 && cmds > 20, "{states} states, {cmds} commands");
+}
+
+#[test]
+fn a_blind_operator_site_stops_forwarding_commands_and_the_base_stops() {
+    let _g = serial();
+    let s = Sites::new("blind");
+    let r = s.robot.as_str();
+    let on = |args: &[&str]| Proc::robot_in(ROBOT, args, ONBOARD_DOMAIN, None);
+    let _plant = on(&["sim-plant", "run", "--world", "open_floor", "--robot", r]);
+    let _base = on(&[
+        "operative",
+        "base",
+        "--robot",
+        r,
+        "--initial-pose",
+        "0",
+        "0",
+        "0",
+    ]);
+    let n_on = node_in("blind-on", ONBOARD_DOMAIN);
+    let n_off = node_in("blind-off", OFFBOARD_DOMAIN);
+    let base_sub = services::subscriber::<BaseStateTopic>(&n_on, r).unwrap();
+    let link_on = services::subscriber::<LinkStatusTopic>(&n_on, r).unwrap();
+    let link_off = services::subscriber::<LinkStatusTopic>(&n_off, r).unwrap();
+    // The robot's heartbeats stop 6 s after its gateway starts, its frames do not: the
+    // operator's site loses the robot (LOST) while the robot still hears the operator.
+    let on_text = format!(
+        "{}\n[test]\nmute_heartbeats_after_ms = 6000\n",
+        two_sites::site_text(ONBOARD_TEMPLATE, r, s.port, &[])
+    );
+    let on_file = s.dir.join("on-blind.toml");
+    std::fs::write(&on_file, on_text).unwrap();
+    let _on_gw = s.gateway(&on_file, ONBOARD_DOMAIN, "on.log");
+    let _off_gw = s.gateway(&s.off, OFFBOARD_DOMAIN, "off.log");
+    wait_link(&link_off, Duration::from_secs(15), |l| {
+        l.state == link_state::UP
+    })
+    .expect("link up");
+    let off = |args: &[&str]| Proc::robot_in(ROBOT, args, OFFBOARD_DOMAIN, None);
+    let _drive = off(&["--robot", r, "drive", "8", "0", "0"]);
+    wait_for::<BaseStateTopic>(&base_sub, Duration::from_secs(30), moving_base)
+        .expect("the operator's drive moves the base");
+    let lost = wait_link(&link_off, Duration::from_secs(15), |l| {
+        l.state == link_state::LOST
+    })
+    .expect("the operator's site declares the link lost");
+    println!(
+        "off-board LOST; dropped as link-lost: {}",
+        lost.dropped[link_drop::LINK_LOST]
+    );
+    // The base stops within its lease (300 ms) and a margin, by the off-board gate alone:
+    // the robot's site still hears the operator's heartbeats, so it sends no STOP itself.
+    let t0 = Instant::now();
+    let still = wait_for::<BaseStateTopic>(&base_sub, Duration::from_secs(3), |b| {
+        !moving_base(b) && b.mode != Mode::Target
+    });
+    assert!(
+        still.is_some(),
+        "the base drove on: the blind operator's renewals still reached it"
+    );
+    println!(
+        "base stopped {:.0} ms after the off-board loss",
+        t0.elapsed().as_secs_f64() * 1e3
+    );
+    let on_link = services::take_newest(&link_on).expect("on-board link status");
+    assert_eq!(
+        on_link.state,
+        link_state::UP,
+        "the robot's site must still see the link up (the stop is the off-board gate's)"
+    );
 }
