@@ -491,6 +491,8 @@ impl Supervisor {
         }
         let phase = run.phase;
         self.cancel_phase(now, phase);
+        // What the step moved stops now, whether or not its agent takes the CANCEL.
+        self.stop_robot(now);
         if let Some(run) = &mut self.run {
             tracing::info!(
                 "SA: {why}: the operator has control; step {} ({}) waits for the hand-back",
@@ -711,6 +713,24 @@ impl Supervisor {
             To::Plmra => self.plmra.send(req),
         }
         id
+    }
+
+    /// Asks PLARA whether and how the gripper would reach `point` (R_A): a CHECK_ONLY Move
+    /// Gripper, with a base placement allowed unless `no_base_move`.
+    fn check(&mut self, now: u64, point: [f64; 3], no_base_move: bool) -> u64 {
+        let base = if no_base_move {
+            0
+        } else {
+            request_option::ALLOW_BASE_MOVE
+        };
+        self.request(
+            now,
+            To::Plara,
+            RequestKind::MoveGripperPoint,
+            &point,
+            request_option::CHECK_ONLY | base,
+            now + CHECK_TIMEOUT_NS,
+        )
     }
 
     fn cancel(&mut self, now: u64, to: To, id: u64) {
@@ -958,20 +978,7 @@ impl Supervisor {
             }
             _ if step.action == MissionAction::MoveGripper && step.frame == FrameRef::Absolute => {
                 let p = step.point();
-                let options = request_option::CHECK_ONLY
-                    | if step.no_base_move {
-                        0
-                    } else {
-                        request_option::ALLOW_BASE_MOVE
-                    };
-                let id = self.request(
-                    now,
-                    To::Plara,
-                    RequestKind::MoveGripperPoint,
-                    &p,
-                    options,
-                    now + CHECK_TIMEOUT_NS,
-                );
+                let id = self.check(now, p, step.no_base_move);
                 if let Some(run) = &mut self.run {
                     run.phase = Phase::Check { id, point: p };
                     run.step_started_ns = now;
@@ -1051,20 +1058,7 @@ impl Supervisor {
                 if let Some(r) = &mut self.run {
                     r.point = Some(point);
                 }
-                let options = request_option::CHECK_ONLY
-                    | if s.no_base_move {
-                        0
-                    } else {
-                        request_option::ALLOW_BASE_MOVE
-                    };
-                let id = self.request(
-                    now,
-                    To::Plara,
-                    RequestKind::MoveGripperPoint,
-                    &point,
-                    options,
-                    now + CHECK_TIMEOUT_NS,
-                );
+                let id = self.check(now, point, s.no_base_move);
                 Phase::Check { id, point }
             }
             MissionAction::GoTo => {

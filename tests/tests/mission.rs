@@ -125,12 +125,18 @@ fn joints_moved(a: &PlantTruth, b: &PlantTruth) -> f64 {
     (0..6).map(|k| (a.q[k] - b.q[k]).abs()).fold(0.0, f64::max)
 }
 
-/// Runs a mission on the robot's SA and returns its final progress.
-fn run(robot: &str, m: &MissionFile) -> MissionProgress {
+/// The operator's ports on the robot's SA, once the SA has heard from every agent (their
+/// statuses come about once a second).
+fn sa_ready(robot: &str) -> SaConsole {
     let mut sa = SaConsole::open(robot).unwrap();
     sa.wait_for_sa(Duration::from_secs(20)).unwrap();
-    // The SA decides once it has heard from every agent (their statuses, ~1 s).
     std::thread::sleep(Duration::from_millis(1500));
+    sa
+}
+
+/// Runs a mission on the robot's SA and returns its final progress.
+fn run(robot: &str, m: &MissionFile) -> MissionProgress {
+    let mut sa = sa_ready(robot);
     let end = sa
         .run(m, |p| {
             println!("{}", supervisor::console::progress_line(p, &m.steps));
@@ -234,13 +240,11 @@ fn an_agent_killed_during_a_mission_aborts_it_and_the_robot_stops() {
     let r = bring_up("kill", "table_far", &[]);
     let mut w = Watch::new(&r.id);
     w.wait_truth();
-    let mut sa = SaConsole::open(&r.id).unwrap();
-    sa.wait_for_sa(Duration::from_secs(20)).unwrap();
-    std::thread::sleep(Duration::from_millis(1500));
+    let _sa = sa_ready(&r.id);
     let n = node("kill-base");
     let base = services::subscriber::<BaseStateTopic>(&n, &r.id).unwrap();
-    // Run the mission on a thread-free loop: send it, wait for the base to drive to its
-    // New Position, then kill the piloting agents.
+    // The mission runs on a thread; this one waits for the base to drive to its
+    // New Position, then kills the piloting agents.
     let steps = m.steps.clone();
     let id = r.id.clone();
     let runner = std::thread::spawn(move || {
@@ -302,9 +306,7 @@ fn traded_mode_take_over_and_hand_back_resume_from_where_the_robot_is() {
     let r = bring_up("traded", "open_floor", &[]);
     let mut w = Watch::new(&r.id);
     w.wait_truth();
-    let mut sa = SaConsole::open(&r.id).unwrap();
-    sa.wait_for_sa(Duration::from_secs(20)).unwrap();
-    std::thread::sleep(Duration::from_millis(1500));
+    let mut sa = sa_ready(&r.id);
     for _ in 0..3 {
         sa.command(SaCmdKind::SetMode, ControlMode::Traded).unwrap();
         std::thread::sleep(Duration::from_millis(30));
@@ -364,9 +366,7 @@ fn direct_mode_takes_no_missions_and_a_switch_away_from_a_running_one_is_refused
     let r = bring_up("direct", "open_floor", &[]);
     let mut w = Watch::new(&r.id);
     let start = w.wait_truth();
-    let mut sa = SaConsole::open(&r.id).unwrap();
-    sa.wait_for_sa(Duration::from_secs(20)).unwrap();
-    std::thread::sleep(Duration::from_millis(1500));
+    let mut sa = sa_ready(&r.id);
     for _ in 0..3 {
         sa.command(SaCmdKind::SetMode, ControlMode::Direct).unwrap();
         std::thread::sleep(Duration::from_millis(30));
