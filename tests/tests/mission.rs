@@ -327,8 +327,18 @@ fn traded_mode_take_over_and_hand_back_resume_from_where_the_robot_is() {
     })
     .expect("take-over pauses the mission");
     assert_eq!(paused.detail, Detail::OperatorTookOver);
-    let stopped = wait_for::<BaseStateTopic>(&base, Duration::from_secs(3), |s| s.v.abs() < 1e-3)
-        .expect("the base stops on take-over");
+    let mut last = None;
+    let stopped = wait_for::<BaseStateTopic>(&base, Duration::from_secs(3), |s| {
+        last = Some(*s);
+        s.v.abs() < 1e-3
+    })
+    .unwrap_or_else(|| {
+        let l = last.expect("base states");
+        panic!(
+            "the base did not stop on take-over: v {:.4} m/s, mode {}, flags {:#x}, request {:#x}",
+            l.v, l.mode, l.flags, l.request_id
+        )
+    });
     // The operator drives sideways in direct mode for a while: the mission does not fight.
     let mut c = Console::open(&r.id).unwrap();
     let t0 = Instant::now();
