@@ -70,6 +70,16 @@ pub enum Cmd {
         /// temporary folder).
         #[arg(long)]
         two_sites: bool,
+        /// The operator's web console listens here (`supervisor web`).
+        #[arg(long, default_value = "127.0.0.1:8080")]
+        web: std::net::SocketAddr,
+        /// Start no web console.
+        #[arg(long)]
+        no_web: bool,
+        /// The web console's operators file (default: one operator with a one-time
+        /// password, printed at start).
+        #[arg(long)]
+        operators: Option<PathBuf>,
     },
     /// Drive the base to a target (X m, Y m, θ degrees) and follow it until reached.
     Drive {
@@ -209,6 +219,9 @@ pub fn main_with_args(args: Vec<OsString>) -> Result<()> {
             duration,
             record,
             two_sites,
+            web,
+            no_web,
+            operators,
         } => sim(
             &cli.config,
             &kb,
@@ -218,6 +231,7 @@ pub fn main_with_args(args: Vec<OsString>) -> Result<()> {
             duration,
             record,
             two_sites,
+            (!no_web).then_some((web, operators)),
         ),
         Cmd::Drive {
             x,
@@ -607,6 +621,7 @@ fn sim(
     duration: Option<f64>,
     record: Option<PathBuf>,
     two_sites: bool,
+    web: Option<(std::net::SocketAddr, Option<PathBuf>)>,
 ) -> Result<()> {
     let world = sim_plant::World::resolve(world_name)?;
     // The mission is checked against the knowledge base and the world before anything
@@ -713,6 +728,23 @@ fn sim(
     children.push(ChildProc::spawn_in("operative arm", &arm_args, onboard)?);
     children.push(ChildProc::spawn_in("piloting", &piloting_args, offboard)?);
     children.push(ChildProc::spawn_in("supervisor", &sa_args, offboard)?);
+    if let Some((addr, operators)) = &web {
+        // Its own process, off-board: a slow page never stalls the SA's loop.
+        let mut web_args = vec![
+            "supervisor".to_string(),
+            "web".into(),
+            "--listen".into(),
+            addr.to_string(),
+            "--world".into(),
+            world_name.into(),
+        ];
+        if let Some(f) = operators {
+            web_args.extend(["--operators".into(), f.display().to_string()]);
+        }
+        web_args.extend(common.iter().cloned());
+        children.push(ChildProc::spawn_in("web console", &web_args, offboard)?);
+        println!("the operator's web console: http://{addr}/");
+    }
 
     let mut c = Console::open(robot)?;
     if two_sites {

@@ -6,6 +6,8 @@
 //! supervisor mission run FILE [--world W]        send it to the running SA, follow it
 //! supervisor mode direct|supervisory|traded|shared
 //! supervisor take-over | hand-back | abort
+//! supervisor web [--listen 127.0.0.1:8080] [--operators FILE] [--world W]
+//! supervisor web hash-password [--password P]     a hash for the operators file
 //! ```
 //!
 //! FILE is a mission file or the name of a shipped one (`reach_object`, `pick_and_show`,
@@ -73,6 +75,35 @@ pub enum Cmd {
     HandBack,
     /// Abort the running mission (base and arm stop).
     Abort,
+    /// The operator's console as a web page (its own process: a slow page never stalls
+    /// the Supervisory Agent's loop).
+    Web {
+        /// Address to listen on (localhost unless you give an operators file).
+        #[arg(long, default_value = "127.0.0.1:8080")]
+        listen: std::net::SocketAddr,
+        /// Operators file (TOML: [[operator]] name, password_hash); without it, one
+        /// operator `operator` with a one-time password printed at start.
+        #[arg(long)]
+        operators: Option<PathBuf>,
+        /// The world whose plan the page draws (a shipped name or a world file).
+        #[arg(long)]
+        world: Option<String>,
+        /// A helper instead of the server.
+        #[command(subcommand)]
+        helper: Option<WebHelper>,
+    },
+}
+
+/// `supervisor web ...` helpers.
+#[derive(Subcommand, Debug)]
+pub enum WebHelper {
+    /// Print an argon2 hash of a password for the operators file (read from stdin when
+    /// --password is not given).
+    HashPassword {
+        /// The password.
+        #[arg(long)]
+        password: Option<String>,
+    },
 }
 
 /// `supervisor mission ...`.
@@ -207,6 +238,39 @@ pub fn main_with_args(args: Vec<OsString>) -> Result<()> {
         Cmd::TakeOver => sa_command(&robot, SaCmdKind::TakeOver, ControlMode::None),
         Cmd::HandBack => sa_command(&robot, SaCmdKind::HandBack, ControlMode::None),
         Cmd::Abort => sa_command(&robot, SaCmdKind::Abort, ControlMode::None),
+        Cmd::Web {
+            helper: Some(WebHelper::HashPassword { password }),
+            ..
+        } => {
+            let password = match password {
+                Some(p) => p,
+                None => {
+                    let mut line = String::new();
+                    std::io::stdin().read_line(&mut line)?;
+                    line.trim_end_matches(['\r', '\n']).to_owned()
+                }
+            };
+            if password.is_empty() {
+                bail!("an empty password");
+            }
+            println!("{}", crate::web::auth::hash_password(&password)?);
+            Ok(())
+        }
+        Cmd::Web {
+            listen,
+            operators,
+            world,
+            helper: None,
+        } => crate::web::run(
+            kb,
+            &robot,
+            crate::web::WebOptions {
+                listen,
+                operators,
+                world,
+            },
+            stop_flag()?,
+        ),
     }
 }
 

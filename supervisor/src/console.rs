@@ -207,6 +207,62 @@ impl Console {
         services::publish(&self.arm_cmd, cmd).context("publishing an arm command")
     }
 
+    /// A joint target (rad) at velocities `v_max` (0 = configured) with a fresh request id
+    /// and a deadline `timeout` from now, held as a [`Lease`] that the caller renews with
+    /// [`Console::renew_arm`] (the web console's sliders: it never blocks).
+    pub fn arm_target(
+        &mut self,
+        q: [f64; 6],
+        v_max: [f64; 6],
+        timeout: Duration,
+    ) -> Lease<ArmCommand> {
+        Lease::new(ArmCommand {
+            kind: ArmCmdKind::Target.code(),
+            q,
+            v_max,
+            request_id: self.request_id(),
+            deadline_ns: now_ns().saturating_add(timeout.as_nanos() as u64),
+            ..Default::default()
+        })
+    }
+
+    /// Sends a held arm target when it is due (first send, then every [`RENEW_PERIOD`]).
+    pub fn renew_arm(&mut self, lease: &mut Lease<ArmCommand>) {
+        let mut seq = self.seq;
+        lease.renew(now_ns(), agent::CONSOLE, &mut seq, &self.arm_cmd);
+        self.seq = seq;
+    }
+
+    /// A base target in R_A with a fresh request id and a deadline `timeout` from now,
+    /// held as a [`Lease`] the caller renews with [`Console::renew_base`].
+    pub fn base_target(&mut self, target: Pose2, timeout: Duration) -> Lease<BaseCommand> {
+        Lease::new(BaseCommand {
+            kind: BaseCmdKind::Target.code(),
+            target: [target.x, target.y, target.theta],
+            request_id: self.request_id(),
+            deadline_ns: now_ns().saturating_add(timeout.as_nanos() as u64),
+            ..Default::default()
+        })
+    }
+
+    /// Sends a held base target when it is due.
+    pub fn renew_base(&mut self, lease: &mut Lease<BaseCommand>) {
+        let mut seq = self.seq;
+        lease.renew(now_ns(), agent::CONSOLE, &mut seq, &self.base_cmd);
+        self.seq = seq;
+    }
+
+    /// The report of the console's request `id` from OLMRA (`base`) or OLARA, if it
+    /// came (other reports waiting are dropped).
+    pub fn report_for(&mut self, base: bool, id: u64) -> Option<Report> {
+        let reports = if base {
+            &self.base_report
+        } else {
+            &self.arm_report
+        };
+        report_from(reports, agent::CONSOLE, id)
+    }
+
     /// Waits until OLMRA (`base`) or OLARA publishes a state that shows it ready (20
     /// cycles run, no card silent), or the timeout passes.
     pub fn wait_for_state(&mut self, base: bool, timeout: Duration) -> Result<()> {
@@ -621,6 +677,28 @@ impl SaConsole {
         };
         services::publish(&self.commands, c).context("publishing an SA command")?;
         Ok(())
+    }
+
+    /// The frame of `mission` with a fresh id (not sent).
+    pub fn mission_frame(
+        &mut self,
+        mission: &crate::mission::MissionFile,
+    ) -> rt_core::frames::Mission {
+        mission.to_frame(self.ids.next_id(), now_ns(), agent::CONSOLE)
+    }
+
+    /// Sends a mission frame, stamped now (again until the SA's progress names its id: a
+    /// sample sent while the SA's subscriber connects can be lost; the SA takes each id
+    /// once).
+    pub fn send_mission(&mut self, frame: &mut rt_core::frames::Mission) -> Result<()> {
+        self.seq += 1;
+        frame.header = Header::new(agent::CONSOLE, self.seq, now_ns());
+        services::publish(&self.missions, *frame).context("publishing the mission")
+    }
+
+    /// Whether the SA's status came since the last call (it is alive).
+    pub fn sa_alive(&mut self) -> bool {
+        services::take_newest(&self.status).is_some()
     }
 
     /// Sends `mission` (a fresh id, stamped now) and follows its progress until its final

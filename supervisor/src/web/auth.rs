@@ -1,0 +1,352 @@
+//! Who may use the web console: the operators file (names and argon2 password hashes),
+//! logins and sessions, the control lease (one operator commands at a time, the others
+//! watch) and the counters of what was refused.
+
+use anyhow::{Context, Result, bail};
+use argon2::Argon2;
+use argon2::password_hash::{PasswordHash, PasswordHasher, PasswordVerifier, SaltString};
+use serde::Deserialize;
+use std::collections::{HashMap, VecDeque};
+use std::io::Read;
+use std::path::Path;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+/// The control lease lapses when the holder's page sent nothing for this long (it pings
+/// four times a second), or at once when its WebSocket closes.
+pub const LEASE: Duration = Duration::from_millis(1500);
+
+/// Lines of the command log kept for the page.
+pub const LOG_LINES: usize = 40;
+
+/// The operators file:
+///
+/// ```toml
+/// [[operator]]
+/// name = "alice"
+/// password_hash = "$argon2id$v=19$m=19456,t=2,p=1$..."   # `supervisor web hash-password`
+/// ```
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct OperatorsFile {
+    operator: Vec<OperatorEntry>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct OperatorEntry {
+    name: String,
+    password_hash: String,
+}
+
+/// The operators allowed to log in, with their password hashes (PHC strings).
+#[derive(Debug, Clone)]
+pub struct Operators {
+    list: Vec<(String, String)>,
+}
+
+impl Operators {
+    /// Reads and checks an operators file.
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("reading the operators file {}", path.display()))?;
+        Self::parse(&text).with_context(|| format!("operators file {}", path.display()))
+    }
+
+    /// Parses an operators file: at least one operator, names unique and non-empty, every
+    /// hash an argon2 PHC string.
+    pub fn parse(text: &str) -> Result<Self> {
+        let file: OperatorsFile = toml::from_str(text)?;
+        if file.operator.is_empty() {
+            bail!("no [[operator]]");
+        }
+        let mut list = Vec::new();
+        for e in file.operator {
+            if e.name.is_empty() || e.name.len() > 64 {
+                bail!("an operator's name must have 1 to 64 characters");
+            }
+            if list.iter().any(|(n, _)| *n == e.name) {
+                bail!("operator `{}` is listed twice", e.name);
+            }
+            let h = PasswordHash::new(&e.password_hash)
+                .map_err(|err| anyhow::anyhow!("operator `{}`: password_hash: {err}", e.name))?;
+            if !h.algorithm.as_str().starts_with("argon2") {
+                bail!("operator `{}`: password_hash is not an argon2 hash", e.name);
+            }
+            list.push((e.name, e.password_hash));
+        }
+        Ok(Self { list })
+    }
+
+    /// One operator with this password (hashed at once).
+    pub fn single(name: &str, password: &str) -> Result<Self> {
+        Ok(Self {
+            list: vec![(name.to_owned(), hash_password(password)?)],
+        })
+    }
+
+    /// The names, in file order.
+    pub fn names(&self) -> impl Iterator<Item = &str> {
+        self.list.iter().map(|(n, _)| n.as_str())
+    }
+
+    /// Whether `password` is `name`'s (slow on purpose: argon2).
+    pub fn verify(&self, name: &str, password: &str) -> bool {
+        let Some((_, hash)) = self.list.iter().find(|(n, _)| n == name) else {
+            return false;
+        };
+        PasswordHash::new(hash).is_ok_and(|h| {
+            Argon2::default()
+                .verify_password(password.as_bytes(), &h)
+                .is_ok()
+        })
+    }
+}
+
+/// `n` random bytes from the kernel.
+fn random_bytes<const N: usize>() -> Result<[u8; N]> {
+    let mut b = [0u8; N];
+    std::fs::File::open("/dev/urandom")
+        .and_then(|mut f| f.read_exact(&mut b))
+        .context("reading /dev/urandom")?;
+    Ok(b)
+}
+
+/// An argon2id hash of `password` with a random salt, as a PHC string for the operators
+/// file.
+pub fn hash_password(password: &str) -> Result<String> {
+    let salt =
+        SaltString::encode_b64(&random_bytes::<16>()?).map_err(|e| anyhow::anyhow!("salt: {e}"))?;
+    Ok(Argon2::default()
+        .hash_password(password.as_bytes(), &salt)
+        .map_err(|e| anyhow::anyhow!("hashing: {e}"))?
+        .to_string())
+}
+
+/// A random session token (128 bits, hex).
+pub fn random_token() -> Result<String> {
+    Ok(random_bytes::<16>()?
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect())
+}
+
+/// What the console refused, and what it did, since it started.
+#[derive(Debug, Default)]
+pub struct Counters {
+    /// Logins with an unknown name or a wrong password.
+    pub login_failed: AtomicU64,
+    /// Requests without a valid session (no login, or a stale cookie).
+    pub unauthenticated: AtomicU64,
+    /// Commands from an operator who does not hold control.
+    pub not_holder: AtomicU64,
+    /// WebSocket messages that were not a valid command (JSON, fields, ranges).
+    pub malformed: AtomicU64,
+    /// WebSocket messages longer than the console takes.
+    pub oversized: AtomicU64,
+    /// Commands accepted and sent.
+    pub commands: AtomicU64,
+}
+
+impl Counters {
+    /// Adds one to a counter.
+    pub fn bump(c: &AtomicU64) {
+        c.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// The counters as JSON.
+    pub fn json(&self) -> serde_json::Value {
+        let g = |c: &AtomicU64| c.load(Ordering::Relaxed);
+        serde_json::json!({
+            "login_failed": g(&self.login_failed),
+            "unauthenticated": g(&self.unauthenticated),
+            "not_holder": g(&self.not_holder),
+            "malformed": g(&self.malformed),
+            "oversized": g(&self.oversized),
+            "commands": g(&self.commands),
+        })
+    }
+}
+
+/// Who holds control: one WebSocket connection of one operator.
+#[derive(Debug, Clone)]
+pub struct Holder {
+    /// The connection's number.
+    pub conn: u64,
+    /// The operator's name.
+    pub name: String,
+    /// When its page last sent anything.
+    pub seen: Instant,
+}
+
+/// Sessions, the control lease, the counters and the command log, shared by every
+/// connection.
+#[derive(Debug, Default)]
+pub struct Access {
+    sessions: Mutex<HashMap<String, String>>,
+    holder: Mutex<Option<Holder>>,
+    log: Mutex<VecDeque<String>>,
+    /// What was refused and done.
+    pub counters: Counters,
+}
+
+impl Access {
+    /// Opens a session for `name`; its token.
+    pub fn open_session(&self, name: &str) -> Result<String> {
+        let token = random_token()?;
+        let mut s = self.sessions.lock().unwrap_or_else(|e| e.into_inner());
+        // A bounded table: the oldest sessions go when 256 are open.
+        if s.len() >= 256 {
+            s.clear();
+        }
+        s.insert(token.clone(), name.to_owned());
+        Ok(token)
+    }
+
+    /// Closes a session.
+    pub fn close_session(&self, token: &str) {
+        self.sessions
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .remove(token);
+    }
+
+    /// The operator of a session token.
+    pub fn operator(&self, token: &str) -> Option<String> {
+        self.sessions
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .get(token)
+            .cloned()
+    }
+
+    /// Takes control for connection `conn` of `name` if nobody holds a live lease; whether
+    /// it holds control now.
+    pub fn take(&self, conn: u64, name: &str, now: Instant) -> bool {
+        let mut h = self.holder.lock().unwrap_or_else(|e| e.into_inner());
+        match &mut *h {
+            Some(x) if x.conn == conn => {
+                x.seen = now;
+                true
+            }
+            Some(x) if now.duration_since(x.seen) < LEASE => false,
+            _ => {
+                *h = Some(Holder {
+                    conn,
+                    name: name.to_owned(),
+                    seen: now,
+                });
+                true
+            }
+        }
+    }
+
+    /// Renews the lease if `conn` holds it; whether it does.
+    pub fn renew(&self, conn: u64, now: Instant) -> bool {
+        let mut h = self.holder.lock().unwrap_or_else(|e| e.into_inner());
+        match &mut *h {
+            Some(x) if x.conn == conn && now.duration_since(x.seen) < LEASE => {
+                x.seen = now;
+                true
+            }
+            _ => false,
+        }
+    }
+
+    /// Whether `conn` holds a live lease (not renewing it).
+    pub fn holds(&self, conn: u64, now: Instant) -> bool {
+        let h = self.holder.lock().unwrap_or_else(|e| e.into_inner());
+        h.as_ref()
+            .is_some_and(|x| x.conn == conn && now.duration_since(x.seen) < LEASE)
+    }
+
+    /// Gives control up if `conn` holds it; whether it did.
+    pub fn release(&self, conn: u64) -> bool {
+        let mut h = self.holder.lock().unwrap_or_else(|e| e.into_inner());
+        if h.as_ref().is_some_and(|x| x.conn == conn) {
+            *h = None;
+            true
+        } else {
+            false
+        }
+    }
+
+    /// The holder's name, if its lease is live.
+    pub fn holder(&self, now: Instant) -> Option<String> {
+        let h = self.holder.lock().unwrap_or_else(|e| e.into_inner());
+        h.as_ref()
+            .filter(|x| now.duration_since(x.seen) < LEASE)
+            .map(|x| x.name.clone())
+    }
+
+    /// Logs one command with who sent it (stdout and the page's log).
+    pub fn log(&self, who: &str, what: &str) {
+        let line = format!(
+            "{:.3} {who}: {what}",
+            std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0.0, |d| d.as_secs_f64())
+        );
+        println!("web: {line}");
+        let mut l = self.log.lock().unwrap_or_else(|e| e.into_inner());
+        if l.len() >= LOG_LINES {
+            l.pop_front();
+        }
+        l.push_back(line);
+    }
+
+    /// The newest log lines, oldest first.
+    pub fn log_tail(&self, n: usize) -> Vec<String> {
+        let l = self.log.lock().unwrap_or_else(|e| e.into_inner());
+        l.iter().skip(l.len().saturating_sub(n)).cloned().collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_hashed_password_verifies_and_a_wrong_one_does_not() {
+        let h = hash_password("s3cret").unwrap();
+        let text = format!("[[operator]]\nname = \"alice\"\npassword_hash = \"{h}\"\n");
+        let ops = Operators::parse(&text).unwrap();
+        assert!(ops.verify("alice", "s3cret"));
+        assert!(!ops.verify("alice", "s3cret "));
+        assert!(!ops.verify("bob", "s3cret"));
+    }
+
+    #[test]
+    fn a_plain_text_password_or_a_duplicate_is_refused() {
+        assert!(Operators::parse("[[operator]]\nname = \"a\"\npassword_hash = \"pw\"\n").is_err());
+        let h = hash_password("x").unwrap();
+        let two = format!(
+            "[[operator]]\nname = \"a\"\npassword_hash = \"{h}\"\n[[operator]]\nname = \"a\"\npassword_hash = \"{h}\"\n"
+        );
+        assert!(Operators::parse(&two).is_err());
+        assert!(Operators::parse("operator = []").is_err());
+    }
+
+    #[test]
+    fn one_operator_holds_control_until_its_lease_lapses() {
+        let a = Access::default();
+        let t0 = Instant::now();
+        assert!(a.take(1, "alice", t0));
+        assert!(!a.take(2, "bob", t0 + Duration::from_millis(100)));
+        assert!(a.renew(1, t0 + Duration::from_millis(1000)));
+        assert!(!a.renew(2, t0 + Duration::from_millis(1000)));
+        assert_eq!(
+            a.holder(t0 + Duration::from_millis(2000)).as_deref(),
+            Some("alice")
+        );
+        // alice's page goes silent: the lease lapses and bob may take it.
+        let late = t0 + Duration::from_millis(1000) + LEASE;
+        assert_eq!(a.holder(late), None);
+        assert!(!a.renew(1, late));
+        assert!(a.take(2, "bob", late));
+        assert!(!a.release(1));
+        assert!(a.release(2));
+        assert_eq!(a.holder(late), None);
+    }
+}

@@ -1,0 +1,612 @@
+//! The operator's console as a web page (paper §6.6, Fig. 8): `supervisor web` serves one
+//! page (HTML, JS and CSS compiled in) and a WebSocket on which the page gets the robot's
+//! state at 25 Hz and sends the operator's commands.
+//!
+//! - **Panels.** Base (hold-to-move direction buttons in direct mode, a target X, Y, θ, the
+//!   pose on a plan of the world with the path driven), arm (six joint sliders within
+//!   Table 1's limits, joint jog, gripper), control mode, emergency stop (always on screen,
+//!   and the Escape key), sensors (sonar ring and laser scan around the base, joints against
+//!   their limits, effort, loop statistics, CAN counters, link state), camera (the newest
+//!   image as PNG with the 2D extraction drawn over it), missions (shipped or uploaded,
+//!   checked, run, followed to their end) and the command log. A gamepad drives the base
+//!   while its dead-man button is held.
+//! - **Direct mode is safe by construction.** A held button repeats its velocity every
+//!   50 ms and its release sends STOP at once; if the page, the network or this process
+//!   goes away, the commands stop coming and OLMRA's and OLARA's command watchdogs
+//!   (`safety.command_watchdog_ms`) stop the robot. Speeds are fractions of the knowledge
+//!   base's limits, and the operative layers ramp every change.
+//! - **Operators** ([`auth`]): a login checked against argon2 hashes in an operators file
+//!   (`supervisor web hash-password` makes one); without a file, one operator `operator`
+//!   with a one-time password printed at start. The server listens on localhost unless
+//!   `--listen` says otherwise (then an operators file is required). One operator holds
+//!   control (a lease renewed by the page's messages, lapsing after [`auth::LEASE`] or at
+//!   once when its WebSocket closes); the others see everything, their commands are
+//!   refused and counted. The emergency stop is open to every operator. Every command is
+//!   logged with who sent it.
+//! - **Input is checked once** ([`protocol`]): an oversized or malformed message is
+//!   refused, counted and answered; nothing moves.
+//! - **The page never stalls the services** ([`bridge`]): one thread polls iceoryx2 (the
+//!   newest sample only) and publishes snapshots through a `tokio::sync::watch`, which
+//!   keeps only the newest; each page's task copies it out at its own pace.
+
+pub mod auth;
+pub mod bridge;
+pub mod protocol;
+
+use crate::mission::{EMBEDDED_MISSIONS, MissionFile};
+use anyhow::{Context, Result, bail};
+use auth::{Access, Counters, Operators};
+use axum::Router;
+use axum::extract::rejection::JsonRejection;
+use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
+use axum::extract::{Json, State};
+use axum::http::{HeaderMap, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use bridge::{CameraImage, Order};
+use protocol::{ClientMsg, Part, Refusal};
+use rt_core::config::KnowledgeBase;
+use rt_core::cycle::now_ns;
+use rt_core::odometry::Pose2;
+use rt_core::requests::SaCmdKind;
+use rt_core::world::World;
+use serde_json::json;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{SyncSender, TrySendError};
+use std::time::{Duration, Instant};
+use tokio::sync::watch;
+
+const INDEX_HTML: &str = include_str!("page/index.html");
+const APP_JS: &str = include_str!("page/app.js");
+const STYLE_CSS: &str = include_str!("page/style.css");
+
+/// The WebSocket's own limit on one message (bytes): larger ones close the socket.
+/// Messages between [`protocol::MAX_MESSAGE`] and this are refused and counted.
+pub const WS_LIMIT: usize = 256 * 1024;
+
+/// The session info (control, counters, log) is sent to each page this often.
+const SESSION_PERIOD: Duration = Duration::from_millis(250);
+
+/// Options of `supervisor web`.
+#[derive(Debug, Clone)]
+pub struct WebOptions {
+    /// Address to listen on.
+    pub listen: SocketAddr,
+    /// The operators file; none: one operator with a one-time password.
+    pub operators: Option<PathBuf>,
+    /// The world to draw the plan of (shipped name or file).
+    pub world: Option<String>,
+}
+
+struct App {
+    kb: Arc<KnowledgeBase>,
+    operators: Operators,
+    access: Access,
+    world: Option<World>,
+    orders: SyncSender<Order>,
+    snapshot: watch::Receiver<Arc<str>>,
+    camera: watch::Receiver<CameraImage>,
+    camera_wanted: Arc<AtomicU64>,
+    conns: AtomicU64,
+    config: String,
+}
+
+/// Runs the web console until `stop` is set.
+pub fn run(kb: KnowledgeBase, robot: &str, opts: WebOptions, stop: Arc<AtomicBool>) -> Result<()> {
+    let operators = match &opts.operators {
+        Some(p) => Operators::load(p)?,
+        None => {
+            if !opts.listen.ip().is_loopback() {
+                bail!(
+                    "--listen {} is not on this machine: give an --operators file",
+                    opts.listen
+                );
+            }
+            let password = auth::random_token()?[..12].to_owned();
+            println!(
+                "web console: no --operators file; log in as `operator` with the one-time password {password}"
+            );
+            Operators::single("operator", &password)?
+        }
+    };
+    let world = opts.world.as_deref().map(World::resolve).transpose()?;
+    let kb = Arc::new(kb);
+    let (orders, orders_rx) = std::sync::mpsc::sync_channel(64);
+    let (snap_tx, snapshot) = watch::channel::<Arc<str>>(Arc::from("{\"t\":\"state\"}"));
+    let (cam_tx, camera) = watch::channel(None);
+    let camera_wanted = Arc::new(AtomicU64::new(0));
+    let bridge = {
+        let (kb, robot, stop) = (Arc::clone(&kb), robot.to_owned(), Arc::clone(&stop));
+        std::thread::Builder::new()
+            .name("web-bridge".into())
+            .spawn(move || bridge::run(kb, &robot, orders_rx, snap_tx, stop))
+            .context("starting the bridge thread")?
+    };
+    let camera_thread = {
+        let (robot, stop, wanted) = (
+            robot.to_owned(),
+            Arc::clone(&stop),
+            Arc::clone(&camera_wanted),
+        );
+        std::thread::Builder::new()
+            .name("web-camera".into())
+            .spawn(move || bridge::run_camera(&robot, cam_tx, wanted, stop))
+            .context("starting the camera thread")?
+    };
+    let config = config_json(&kb, robot, world.as_ref()).to_string();
+    let app = Arc::new(App {
+        kb,
+        operators,
+        access: Access::default(),
+        world,
+        orders,
+        snapshot,
+        camera,
+        camera_wanted,
+        conns: AtomicU64::new(0),
+        config,
+    });
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("starting the web runtime")?;
+    let served = rt.block_on(async {
+        let listener = tokio::net::TcpListener::bind(opts.listen)
+            .await
+            .with_context(|| format!("listening on {}", opts.listen))?;
+        let addr = listener.local_addr()?;
+        println!(
+            "web console for robot `{robot}` on http://{addr}/ (operators: {})",
+            app.operators.names().collect::<Vec<_>>().join(", ")
+        );
+        let stopping = {
+            let stop = Arc::clone(&stop);
+            async move {
+                while !stop.load(Ordering::Acquire) {
+                    tokio::time::sleep(Duration::from_millis(50)).await;
+                }
+            }
+        };
+        tokio::select! {
+            r = axum::serve(listener, router(app)) => r.context("serving"),
+            () = stopping => Ok(()),
+        }
+    });
+    stop.store(true, Ordering::Release);
+    for (name, t) in [("bridge", bridge), ("camera", camera_thread)] {
+        match t.join() {
+            Ok(r) => r?,
+            Err(_) => bail!("the {name} thread panicked"),
+        }
+    }
+    served
+}
+
+fn router(app: Arc<App>) -> Router {
+    let asset = |ty: &'static str, body: &'static str| {
+        move || async move { ([(header::CONTENT_TYPE, ty)], body) }
+    };
+    Router::new()
+        .route("/", get(asset("text/html; charset=utf-8", INDEX_HTML)))
+        .route(
+            "/app.js",
+            get(asset("text/javascript; charset=utf-8", APP_JS)),
+        )
+        .route(
+            "/style.css",
+            get(asset("text/css; charset=utf-8", STYLE_CSS)),
+        )
+        .route("/login", post(login))
+        .route("/logout", post(logout))
+        .route("/config", get(config))
+        .route("/counters", get(counters))
+        .route("/camera.png", get(camera))
+        .route("/ws", get(ws))
+        .with_state(app)
+}
+
+/// What the page needs once: limits, outline, sensor poses, the world, the missions.
+fn config_json(kb: &KnowledgeBase, robot: &str, world: Option<&World>) -> serde_json::Value {
+    let b = &kb.base;
+    json!({
+        "robot": robot, "name": kb.robot_name,
+        "q_min": kb.arm.q_min, "q_max": kb.arm.q_max, "qd_max": kb.arm.v_max,
+        "v_max": kb.navigation.v_max, "omega_max": kb.navigation.omega_max,
+        "outline": [b.outline_front, b.outline_rear, b.outline_half_width],
+        "sonar": kb.sonar.sensors.iter().map(|s| [s.x, s.y, s.heading]).collect::<Vec<_>>(),
+        "sonar_max": kb.sonar.range_max,
+        "laser": [kb.laser.pose.x, kb.laser.pose.y, kb.laser.pose.heading],
+        "missions": EMBEDDED_MISSIONS.iter().map(|(n, _)| *n).collect::<Vec<_>>(),
+        "world": world.map(|w| json!({
+            "name": w.name, "description": w.description,
+            "start": [w.start.x, w.start.y, w.start.theta],
+            "walls": w.walls.iter().map(|x| [x.from[0], x.from[1], x.to[0], x.to[1], x.thickness]).collect::<Vec<_>>(),
+            "boxes": w.boxes.iter().map(|x| [x.centre[0], x.centre[1], x.size[0], x.size[1], x.yaw]).collect::<Vec<_>>(),
+            "objects": w.objects.iter().map(|o| json!({"name": o.name, "p": o.position, "size": o.size, "colour": o.colour})).collect::<Vec<_>>(),
+        })),
+    })
+}
+
+/// The operator of the request's session cookie, or 401 (counted).
+fn session(app: &App, headers: &HeaderMap) -> Result<(String, String), Response> {
+    let token = headers
+        .get_all(header::COOKIE)
+        .iter()
+        .filter_map(|v| v.to_str().ok())
+        .flat_map(|v| v.split(';'))
+        .find_map(|c| c.trim().strip_prefix("robuter_session="))
+        .map(str::to_owned);
+    match token.and_then(|t| app.access.operator(&t).map(|n| (n, t))) {
+        Some(x) => Ok(x),
+        None => {
+            Counters::bump(&app.access.counters.unauthenticated);
+            Err((StatusCode::UNAUTHORIZED, "log in first\n").into_response())
+        }
+    }
+}
+
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Login {
+    name: String,
+    password: String,
+}
+
+async fn login(State(app): State<Arc<App>>, body: Result<Json<Login>, JsonRejection>) -> Response {
+    let Ok(Json(body)) = body else {
+        Counters::bump(&app.access.counters.login_failed);
+        return (
+            StatusCode::BAD_REQUEST,
+            "expected {\"name\", \"password\"}\n",
+        )
+            .into_response();
+    };
+    let ok = {
+        let app = Arc::clone(&app);
+        let (n, p) = (body.name.clone(), body.password);
+        tokio::task::spawn_blocking(move || app.operators.verify(&n, &p))
+            .await
+            .unwrap_or(false)
+    };
+    if !ok {
+        Counters::bump(&app.access.counters.login_failed);
+        app.access
+            .log(&body.name, "login refused (wrong name or password)");
+        return (StatusCode::UNAUTHORIZED, "wrong name or password\n").into_response();
+    }
+    let Ok(token) = app.access.open_session(&body.name) else {
+        return StatusCode::INTERNAL_SERVER_ERROR.into_response();
+    };
+    app.access.log(&body.name, "logged in");
+    (
+        [(
+            header::SET_COOKIE,
+            format!("robuter_session={token}; HttpOnly; SameSite=Strict; Path=/"),
+        )],
+        Json(json!({ "name": body.name })),
+    )
+        .into_response()
+}
+
+async fn logout(State(app): State<Arc<App>>, headers: HeaderMap) -> Response {
+    match session(&app, &headers) {
+        Ok((name, token)) => {
+            app.access.close_session(&token);
+            app.access.log(&name, "logged out");
+            StatusCode::NO_CONTENT.into_response()
+        }
+        Err(r) => r,
+    }
+}
+
+async fn config(State(app): State<Arc<App>>, headers: HeaderMap) -> Response {
+    match session(&app, &headers) {
+        Ok(_) => (
+            [(header::CONTENT_TYPE, "application/json")],
+            app.config.clone(),
+        )
+            .into_response(),
+        Err(r) => r,
+    }
+}
+
+async fn counters(State(app): State<Arc<App>>, headers: HeaderMap) -> Response {
+    match session(&app, &headers) {
+        Ok(_) => Json(json!({
+            "counters": app.access.counters.json(),
+            "holder": app.access.holder(Instant::now()),
+        }))
+        .into_response(),
+        Err(r) => r,
+    }
+}
+
+#[derive(serde::Deserialize)]
+struct CameraQuery {
+    /// The stamp of the image the page has: wait (up to [`CAMERA_WAIT`]) for a newer one.
+    after: Option<u64>,
+}
+
+/// How long `/camera.png?after=STAMP` waits for a newer image.
+const CAMERA_WAIT: Duration = Duration::from_millis(500);
+
+async fn camera(
+    State(app): State<Arc<App>>,
+    headers: HeaderMap,
+    query: Result<axum::extract::Query<CameraQuery>, axum::extract::rejection::QueryRejection>,
+) -> Response {
+    if let Err(r) = session(&app, &headers) {
+        return r;
+    }
+    app.camera_wanted.store(now_ns(), Ordering::Relaxed);
+    let after = query.ok().and_then(|q| q.0.after).unwrap_or(0);
+    let mut rx = app.camera.clone();
+    let newer = |i: &CameraImage| i.as_ref().is_some_and(|(s, _)| *s > after);
+    // A page that has the newest image waits for the next (the camera's own rate).
+    let _ = tokio::time::timeout(CAMERA_WAIT, rx.wait_for(newer)).await;
+    let img = rx.borrow().clone();
+    match img {
+        Some((stamp, png)) => (
+            [
+                (header::CONTENT_TYPE, "image/png".to_owned()),
+                (header::CACHE_CONTROL, "no-store".to_owned()),
+                (
+                    header::HeaderName::from_static("x-frame-stamp"),
+                    stamp.to_string(),
+                ),
+            ],
+            png.to_vec(),
+        )
+            .into_response(),
+        None => (StatusCode::SERVICE_UNAVAILABLE, "no camera image yet\n").into_response(),
+    }
+}
+
+async fn ws(
+    State(app): State<Arc<App>>,
+    headers: HeaderMap,
+    upgrade: Result<WebSocketUpgrade, axum::extract::ws::rejection::WebSocketUpgradeRejection>,
+) -> Response {
+    let name = match session(&app, &headers) {
+        Ok((n, _)) => n,
+        Err(r) => return r,
+    };
+    // A page from another site must not drive the robot with our cookie.
+    let host = headers.get(header::HOST).and_then(|h| h.to_str().ok());
+    let origin = headers.get(header::ORIGIN).and_then(|h| h.to_str().ok());
+    if let (Some(o), Some(h)) = (origin, host)
+        && o.split("://").nth(1) != Some(h)
+    {
+        Counters::bump(&app.access.counters.unauthenticated);
+        return (StatusCode::FORBIDDEN, "cross-origin WebSocket refused\n").into_response();
+    }
+    match upgrade {
+        Ok(u) => u
+            .max_message_size(WS_LIMIT)
+            .max_frame_size(WS_LIMIT)
+            .on_upgrade(move |s| connection(app, name, s)),
+        Err(e) => e.into_response(),
+    }
+}
+
+/// One page's connection: snapshots out, commands in.
+async fn connection(app: Arc<App>, name: String, mut socket: WebSocket) {
+    let id = app.conns.fetch_add(1, Ordering::Relaxed) + 1;
+    let mut snap = app.snapshot.clone();
+    let mut tick = tokio::time::interval(SESSION_PERIOD);
+    let mut conn = Conn {
+        id,
+        name,
+        moving: false,
+        last_logged: String::new(),
+    };
+    if app.access.take(id, &conn.name, Instant::now()) {
+        app.access.log(&conn.name, "connected; holds control");
+    } else {
+        app.access.log(&conn.name, "connected; watching");
+    }
+    loop {
+        tokio::select! {
+            m = socket.recv() => {
+                let reply = match m {
+                    Some(Ok(Message::Text(t))) => conn.handle(&app, t.as_str()),
+                    Some(Ok(Message::Binary(b))) => {
+                        let over = b.len() > protocol::MAX_MESSAGE;
+                        Some(conn.refused(&app, if over { Refusal::Oversized } else { Refusal::Malformed }))
+                    }
+                    Some(Ok(Message::Close(_))) | None | Some(Err(_)) => break,
+                    Some(Ok(_)) => None,
+                };
+                if let Some(r) = reply
+                    && socket.send(Message::Text(r.to_string().into())).await.is_err()
+                {
+                    break;
+                }
+            }
+            r = snap.changed() => {
+                if r.is_err() {
+                    break;
+                }
+                let s = Arc::clone(&snap.borrow_and_update());
+                if socket.send(Message::Text((&*s).into())).await.is_err() {
+                    break;
+                }
+            }
+            _ = tick.tick() => {
+                let now = Instant::now();
+                let holder = app.access.holder(now);
+                let s = json!({
+                    "t": "session", "you": conn.name, "conn": id,
+                    "control": app.access.holds(id, now),
+                    "holder": holder,
+                    "counters": app.access.counters.json(),
+                    "log": app.access.log_tail(12),
+                });
+                if socket.send(Message::Text(s.to_string().into())).await.is_err() {
+                    break;
+                }
+            }
+        }
+    }
+    if app.access.release(id) {
+        app.access.log(&conn.name, "disconnected; control released");
+        if conn.moving {
+            let _ = app.orders.try_send(Order::Stop {
+                base: true,
+                arm: true,
+            });
+        }
+    } else {
+        app.access.log(&conn.name, "disconnected");
+    }
+}
+
+/// One connection's own state.
+struct Conn {
+    id: u64,
+    name: String,
+    moving: bool,
+    last_logged: String,
+}
+
+impl Conn {
+    fn refused(&self, app: &App, why: Refusal) -> serde_json::Value {
+        let c = &app.access.counters;
+        Counters::bump(match why {
+            Refusal::Oversized => &c.oversized,
+            Refusal::Malformed | Refusal::OutOfRange => &c.malformed,
+        });
+        app.access
+            .log(&self.name, &format!("message refused: {why}"));
+        json!({ "t": "reply", "ok": false, "text": format!("refused: {why}") })
+    }
+
+    fn reply(ok: bool, text: impl Into<String>) -> Option<serde_json::Value> {
+        Some(json!({ "t": "reply", "ok": ok, "text": text.into() }))
+    }
+
+    /// Handles one text message; the reply to send, if any.
+    fn handle(&mut self, app: &App, text: &str) -> Option<serde_json::Value> {
+        let m = match ClientMsg::parse(text) {
+            Ok(m) => m,
+            Err(why) => return Some(self.refused(app, why)),
+        };
+        let now = Instant::now();
+        let holds = app.access.renew(self.id, now);
+        let what = format!("{m:?}");
+        match m {
+            ClientMsg::Ping => return None,
+            ClientMsg::Take => {
+                return if app.access.take(self.id, &self.name, now) {
+                    app.access.log(&self.name, "took control");
+                    Self::reply(true, "you hold control")
+                } else {
+                    let h = app.access.holder(now).unwrap_or_default();
+                    app.access
+                        .log(&self.name, &format!("asked for control: {h} holds it"));
+                    Self::reply(false, format!("{h} holds control"))
+                };
+            }
+            ClientMsg::Release => {
+                if app.access.release(self.id) {
+                    app.access.log(&self.name, "released control");
+                }
+                return Self::reply(true, "you watch");
+            }
+            ClientMsg::Check { name, toml } => {
+                return Some(match load_mission(app, name, toml) {
+                    Ok(m) => {
+                        json!({ "t": "reply", "ok": true, "text": format!("mission `{}` is valid: {} ({} steps)", m.name, m.description, m.steps.len()),
+                                "steps": m.steps.iter().map(|s| s.describe()).collect::<Vec<_>>() })
+                    }
+                    Err(e) => json!({ "t": "reply", "ok": false, "text": format!("{e:#}") }),
+                });
+            }
+            _ => {}
+        }
+        if m.commands() && !holds {
+            Counters::bump(&app.access.counters.not_holder);
+            let h = app.access.holder(now).unwrap_or_else(|| "nobody".into());
+            app.access.log(
+                &self.name,
+                &format!("refused (not in control, {h} is): {what}"),
+            );
+            return Self::reply(false, format!("refused: {h} holds control"));
+        }
+        let order = match m {
+            ClientMsg::Base { v, w } => {
+                self.moving = v != 0.0 || w != 0.0;
+                Order::Base { v, w }
+            }
+            ClientMsg::Stop { part } => {
+                self.moving = false;
+                Order::Stop {
+                    base: part != Some(Part::Arm),
+                    arm: part != Some(Part::Base),
+                }
+            }
+            ClientMsg::Estop => Order::Estop,
+            ClientMsg::Reset => Order::Reset,
+            ClientMsg::Mode { mode } => match crate::cli::mode_named(&mode) {
+                Some(m) => Order::Mode(m),
+                None => return Some(self.refused(app, Refusal::OutOfRange)),
+            },
+            ClientMsg::Jog { qd } => {
+                self.moving = qd.iter().any(|x| *x != 0.0);
+                Order::Jog(qd)
+            }
+            ClientMsg::Joints { q } => Order::Joints(q),
+            ClientMsg::Gripper { close } => Order::Gripper(close),
+            ClientMsg::Target { x, y, th } => Order::Target(Pose2 { x, y, theta: th }),
+            ClientMsg::Run { name, toml } => match load_mission(app, name, toml) {
+                Ok(m) => Order::Run(Box::new(m)),
+                Err(e) => {
+                    app.access
+                        .log(&self.name, &format!("mission refused: {e:#}"));
+                    return Self::reply(false, format!("{e:#}"));
+                }
+            },
+            ClientMsg::Abort => Order::Sa(SaCmdKind::Abort),
+            ClientMsg::TakeOver => Order::Sa(SaCmdKind::TakeOver),
+            ClientMsg::HandBack => Order::Sa(SaCmdKind::HandBack),
+            ClientMsg::Ping | ClientMsg::Take | ClientMsg::Release | ClientMsg::Check { .. } => {
+                return None;
+            }
+        };
+        let repeated = matches!(order, Order::Base { .. } | Order::Jog(_));
+        match app.orders.try_send(order) {
+            Ok(()) => {
+                Counters::bump(&app.access.counters.commands);
+                if !repeated || what != self.last_logged {
+                    app.access.log(&self.name, &what);
+                    self.last_logged = what;
+                }
+                (!repeated).then(|| json!({ "t": "reply", "ok": true, "text": "sent" }))
+            }
+            Err(TrySendError::Full(_)) => Self::reply(false, "the console is busy: sent again?"),
+            Err(TrySendError::Disconnected(_)) => {
+                Self::reply(false, "the console's bridge stopped")
+            }
+        }
+    }
+}
+
+/// A shipped mission by name (never a path from the page), or an uploaded file's text;
+/// checked against the knowledge base and the world.
+fn load_mission(app: &App, name: Option<String>, toml: Option<String>) -> Result<MissionFile> {
+    let m = match (name, toml) {
+        (Some(n), None) => {
+            if !EMBEDDED_MISSIONS.iter().any(|(s, _)| *s == n) {
+                bail!("no shipped mission `{n}`");
+            }
+            MissionFile::resolve(&n)?
+        }
+        (None, Some(t)) => MissionFile::parse(&t, std::path::Path::new("<uploaded>"))?,
+        _ => bail!("a mission name or a file, not both"),
+    };
+    m.check(&app.kb, app.world.as_ref())?;
+    Ok(m)
+}
