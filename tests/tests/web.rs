@@ -1,0 +1,732 @@
+//! The operator's web console in a real browser: the robot as deployed (sim plant, both
+//! operative layers, the piloting agents, the Supervisory Agent) plus `supervisor web`,
+//! driven by headless Chromium through chromedriver (WebDriver, with `fantoccini`).
+//!
+//! Debian's `chromium` and `chromium-driver` must be installed (`.ci/run` does). Without
+//! them the browser tests print a loud skip, or fail when `ROBUTER_REQUIRE_BROWSER=1`.
+//! Screenshots of each step go to `target/test-artifacts/web/`.
+//!
+//! The tests take a lock and run one at a time (RT loops share two cores).
+
+use fantoccini::actions::{InputSource, KeyAction, KeyActions, MouseActions, PointerAction};
+use fantoccini::{Client, ClientBuilder, Locator};
+use rt_core::can::map::{Message, decode};
+use rt_core::frames::{ArmState, BaseState, PlantTruth};
+use rt_core::services::{self, ArmStateTopic, BaseStateTopic, PlantTruthTopic, SimCanTopic, Sub};
+use serde_json::{Value, json};
+use std::io::{Read, Write};
+use std::net::{TcpListener, TcpStream};
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use system_tests::{Proc, node, unique_robot};
+
+/// The `robot` binary (launcher and every role), built for the tests.
+const ROBOT: &str = env!("CARGO_BIN_EXE_robot-test");
+
+static SERIAL: Mutex<()> = Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// The number of presses the latency is measured over.
+const PRESSES: usize = 100;
+
+fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("a free port")
+        .port()
+}
+
+fn wait_port(port: u16, timeout: Duration) {
+    let start = Instant::now();
+    while TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(
+            start.elapsed() < timeout,
+            "nothing listens on port {port} after {timeout:?}"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn artifacts() -> PathBuf {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/test-artifacts/web");
+    std::fs::create_dir_all(&dir).expect("creating target/test-artifacts/web");
+    dir
+}
+
+/// Chromium and chromedriver, or `None` (a loud skip; a failure under
+/// `ROBUTER_REQUIRE_BROWSER=1`).
+fn browser() -> Option<(PathBuf, PathBuf)> {
+    let find = |names: &[&str]| {
+        names.iter().find_map(|n| {
+            std::env::var_os("PATH").and_then(|p| {
+                std::env::split_paths(&p)
+                    .map(|d| d.join(n))
+                    .find(|f| f.is_file())
+            })
+        })
+    };
+    let chromium = find(&["chromium", "chromium-browser"]);
+    let driver = find(&["chromedriver"]);
+    match (chromium, driver) {
+        (Some(c), Some(d)) => Some((c, d)),
+        _ => {
+            let msg = "chromium and chromedriver are needed for the web console's browser tests: `apt-get install -y chromium chromium-driver`";
+            if std::env::var("ROBUTER_REQUIRE_BROWSER").as_deref() == Ok("1") {
+                panic!("{msg} (ROBUTER_REQUIRE_BROWSER=1)");
+            }
+            // Straight to stderr, past the test harness's capture: a skip must be seen.
+            let _ = writeln!(std::io::stderr(), "\n!!!!!!!! SKIPPED: {msg} !!!!!!!!\n");
+            None
+        }
+    }
+}
+
+/// An operators file with alice (`alice-pw`) and bob (`bob-pw`).
+fn operators_file(dir: &Path) -> PathBuf {
+    let h = |p| supervisor::web::auth::hash_password(p).expect("hash");
+    let f = dir.join("operators.toml");
+    std::fs::write(
+        &f,
+        format!(
+            "[[operator]]\nname = \"alice\"\npassword_hash = \"{}\"\n[[operator]]\nname = \"bob\"\npassword_hash = \"{}\"\n",
+            h("alice-pw"),
+            h("bob-pw")
+        ),
+    )
+    .expect("writing the operators file");
+    f
+}
+
+fn temp_dir(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("robuter-web-{tag}-{}", std::process::id()));
+    std::fs::create_dir_all(&d).expect("temp dir");
+    d
+}
+
+/// The robot as deployed, and its web console on `port`.
+struct Robot {
+    id: String,
+    port: u16,
+    _procs: Vec<Proc>,
+}
+
+fn bring_up(tag: &str, world: &str, operators: &Path, robot_too: bool) -> Robot {
+    let id = unique_robot(tag);
+    let port = free_port();
+    let mut procs = Vec::new();
+    if robot_too {
+        procs.push(Proc::robot(
+            ROBOT,
+            &["sim-plant", "run", "--world", world, "--robot", &id],
+        ));
+        procs.push(Proc::robot(ROBOT, &["operative", "base", "--robot", &id]));
+        procs.push(Proc::robot(ROBOT, &["operative", "arm", "--robot", &id]));
+        procs.push(Proc::robot(
+            ROBOT,
+            &["piloting", "both", "--map", world, "--robot", &id],
+        ));
+        procs.push(Proc::robot(ROBOT, &["supervisor", "run", "--robot", &id]));
+    }
+    let listen = format!("127.0.0.1:{port}");
+    let ops = operators.display().to_string();
+    procs.push(Proc::robot(
+        ROBOT,
+        &[
+            "supervisor",
+            "web",
+            "--listen",
+            &listen,
+            "--operators",
+            &ops,
+            "--world",
+            world,
+            "--robot",
+            &id,
+        ],
+    ));
+    wait_port(port, Duration::from_secs(20));
+    Robot {
+        id,
+        port,
+        _procs: procs,
+    }
+}
+
+/// chromedriver in its own process group: dropping it kills it and the browsers it
+/// started.
+struct Driver {
+    child: Child,
+    port: u16,
+}
+
+impl Driver {
+    fn start(exe: &Path) -> Self {
+        let port = free_port();
+        let child = Command::new(exe)
+            .arg(format!("--port={port}"))
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .process_group(0)
+            .spawn()
+            .expect("starting chromedriver");
+        wait_port(port, Duration::from_secs(20));
+        Self { child, port }
+    }
+}
+
+impl Drop for Driver {
+    fn drop(&mut self) {
+        // SAFETY: kill(2) on the process group of our own child.
+        unsafe {
+            libc::kill(-(self.child.id() as i32), libc::SIGKILL);
+        }
+        let _ = self.child.wait();
+    }
+}
+
+async fn open_browser(driver: &Driver, chromium: &Path, profile: &Path) -> Client {
+    let mut caps = serde_json::Map::new();
+    caps.insert(
+        "goog:chromeOptions".into(),
+        json!({
+            "binary": chromium,
+            "args": [
+                "--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
+                "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                "--no-first-run", "--window-size=1400,1800",
+                format!("--user-data-dir={}", profile.display()),
+            ],
+        }),
+    );
+    ClientBuilder::new(hyper_util::client::legacy::connect::HttpConnector::new())
+        .capabilities(caps)
+        .connect(&format!("http://127.0.0.1:{}", driver.port))
+        .await
+        .expect("a WebDriver session in headless chromium")
+}
+
+async fn shot(c: &Client, name: &str) {
+    let png = c.screenshot().await.expect("screenshot");
+    std::fs::write(artifacts().join(format!("{name}.png")), png).expect("writing a screenshot");
+}
+
+async fn js(c: &Client, script: &str) -> Value {
+    c.execute(script, vec![])
+        .await
+        .expect("running a script in the page")
+}
+
+/// Waits until `script` returns true in the page.
+async fn until(c: &Client, what: &str, timeout: Duration, script: &str) {
+    let start = Instant::now();
+    loop {
+        if js(c, script).await == Value::Bool(true) {
+            return;
+        }
+        if start.elapsed() > timeout {
+            shot(c, &format!("failed-{}", what.replace(' ', "_"))).await;
+            panic!("{what}: not within {timeout:?} ({script})");
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+async fn login(c: &Client, port: u16, name: &str, password: &str) {
+    c.goto(&format!("http://127.0.0.1:{port}/"))
+        .await
+        .expect("the page");
+    let n = c.find(Locator::Id("name")).await.expect("name field");
+    n.clear().await.unwrap();
+    n.send_keys(name).await.unwrap();
+    let p = c
+        .find(Locator::Id("password"))
+        .await
+        .expect("password field");
+    p.clear().await.unwrap();
+    p.send_keys(password).await.unwrap();
+    c.find(Locator::Id("login-btn"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+}
+
+async fn press(c: &Client, id: &str) {
+    let el = c.find(Locator::Id(id)).await.expect("a button");
+    let down = MouseActions::new("mouse".into())
+        .then(PointerAction::MoveToElement {
+            element: el,
+            duration: None,
+            x: 0.0,
+            y: 0.0,
+        })
+        .then(PointerAction::Down { button: 0 });
+    c.perform_actions(down).await.expect("pointer down");
+}
+
+async fn unpress(c: &Client) {
+    let up = MouseActions::new("mouse".into()).then(PointerAction::Up { button: 0 });
+    c.perform_actions(up).await.expect("pointer up");
+}
+
+/// Newest frames of the robot, followed by the test.
+struct Watch {
+    _node: iceoryx2::node::Node<services::Ipc>,
+    truth: Sub<PlantTruth>,
+    base: Sub<BaseState>,
+    arm: Sub<ArmState>,
+    last_truth: Option<PlantTruth>,
+    last_base: Option<BaseState>,
+    last_arm: Option<ArmState>,
+}
+
+impl Watch {
+    fn new(robot: &str) -> Self {
+        let n = node(&format!("web-{robot}"));
+        Self {
+            truth: services::subscriber::<PlantTruthTopic>(&n, robot).unwrap(),
+            base: services::subscriber::<BaseStateTopic>(&n, robot).unwrap(),
+            arm: services::subscriber::<ArmStateTopic>(&n, robot).unwrap(),
+            _node: n,
+            last_truth: None,
+            last_base: None,
+            last_arm: None,
+        }
+    }
+    fn poll(&mut self) {
+        if let Some(t) = services::take_newest(&self.truth) {
+            self.last_truth = Some(t);
+        }
+        if let Some(t) = services::take_newest(&self.base) {
+            self.last_base = Some(t);
+        }
+        if let Some(t) = services::take_newest(&self.arm) {
+            self.last_arm = Some(t);
+        }
+    }
+    fn pose(&mut self) -> [f64; 3] {
+        self.poll();
+        self.last_truth.expect("plant truth").base_pose
+    }
+    fn base(&mut self) -> BaseState {
+        self.poll();
+        self.last_base.expect("base state")
+    }
+    fn arm(&mut self) -> ArmState {
+        self.poll();
+        self.last_arm.expect("arm state")
+    }
+}
+
+fn moved(a: [f64; 3], b: [f64; 3]) -> f64 {
+    (a[0] - b[0]).hypot(a[1] - b[1]) + (a[2] - b[2]).abs() * 0.35
+}
+
+/// Waits until the base stands still (measured v and ω near zero, pose unchanged).
+async fn until_still(w: &mut Watch, timeout: Duration) -> Duration {
+    let start = Instant::now();
+    loop {
+        let p0 = w.pose();
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        let b = w.base();
+        if moved(p0, w.pose()) < 2e-4 && b.v.abs() < 1e-3 && b.omega.abs() < 1e-3 {
+            return start.elapsed();
+        }
+        assert!(
+            start.elapsed() < timeout,
+            "the base still moves after {timeout:?}: v {} ω {}",
+            b.v,
+            b.omega
+        );
+    }
+}
+
+/// The first non-zero wheel command on the sim CAN bus after `arm()`, stamped with the
+/// wall clock (the browser's `performance.timeOrigin` is on that clock too).
+struct CanWatch {
+    armed: Arc<AtomicBool>,
+    seen: Arc<Mutex<Option<f64>>>,
+    moving: Arc<AtomicBool>,
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+fn wall_ms() -> f64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64() * 1e3)
+}
+
+impl CanWatch {
+    fn start(robot: &str) -> Self {
+        let (armed, seen, moving, stop) = (
+            Arc::new(AtomicBool::new(false)),
+            Arc::new(Mutex::new(None)),
+            Arc::new(AtomicBool::new(false)),
+            Arc::new(AtomicBool::new(false)),
+        );
+        let thread = {
+            let (armed, seen, moving, stop) =
+                (armed.clone(), seen.clone(), moving.clone(), stop.clone());
+            let robot = robot.to_owned();
+            std::thread::spawn(move || {
+                let n = node(&format!("web-can-{robot}"));
+                let sub = services::subscriber::<SimCanTopic>(&n, &robot).unwrap();
+                while !stop.load(Ordering::Relaxed) {
+                    while let Ok(Some(s)) = sub.receive() {
+                        if let Ok(Message::BaseCmd(c)) = decode(&s.payload().to_can()) {
+                            let m = c.omega_right.abs() + c.omega_left.abs() > 1e-6;
+                            moving.store(m, Ordering::Relaxed);
+                            if m && armed.swap(false, Ordering::Relaxed) {
+                                *seen.lock().unwrap() = Some(wall_ms());
+                            }
+                        }
+                    }
+                    std::thread::sleep(Duration::from_micros(100));
+                }
+            })
+        };
+        Self {
+            armed,
+            seen,
+            moving,
+            stop,
+            thread: Some(thread),
+        }
+    }
+    fn arm(&self) {
+        *self.seen.lock().unwrap() = None;
+        self.armed.store(true, Ordering::Relaxed);
+    }
+    fn seen(&self) -> Option<f64> {
+        *self.seen.lock().unwrap()
+    }
+}
+
+impl Drop for CanWatch {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    sorted[((sorted.len() as f64 - 1.0) * p).round() as usize]
+}
+
+async fn counters(c: &Client) -> Value {
+    js(
+        c,
+        "return window.robuter.session ? window.robuter.session.counters : null",
+    )
+    .await
+}
+
+#[test]
+fn the_console_in_a_browser_drives_the_robot_runs_a_mission_and_refuses_watchers() {
+    let Some((chromium, chromedriver)) = browser() else {
+        return;
+    };
+    let _g = serial();
+    let dir = temp_dir("browser");
+    let ops = operators_file(&dir);
+    let r = bring_up("web", "table_near", &ops, true);
+    let driver = Driver::start(&chromedriver);
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    rt.block_on(async {
+        let a = open_browser(&driver, &chromium, &dir.join("profile-a")).await;
+        let mut w = Watch::new(&r.id);
+
+        // A wrong password is refused.
+        login(&a, r.port, "alice", "not-her-password").await;
+        until(&a, "wrong password refused", Duration::from_secs(10),
+            "return document.getElementById('login-error').textContent.length > 0").await;
+        shot(&a, "01_wrong_password").await;
+        assert_eq!(js(&a, "return document.getElementById('app').hidden").await, json!(true));
+
+        // Logged in: the state streams.
+        login(&a, r.port, "alice", "alice-pw").await;
+        until(&a, "state", Duration::from_secs(30),
+            "return !!(window.robuter.state && window.robuter.state.base && window.robuter.state.arm && window.robuter.session && window.robuter.session.control)").await;
+        assert_eq!(counters(&a).await["login_failed"], json!(1));
+        tokio::time::sleep(Duration::from_millis(4500)).await;
+        let rate = js(&a, "return window.robuter.rate").await.as_f64().unwrap();
+        let cam = js(&a, "return window.robuter.cameraRate").await.as_f64().unwrap();
+        let work = js(&a, "return [window.robuter.drawMs, window.robuter.state.bridge_us]").await;
+        println!("the page's state updates: {rate} /s; camera images: {cam:.1} /s; page draw ms, bridge µs: {work}");
+        assert!(rate >= 20.0, "state at {rate} updates/s, expected ≥ 20");
+        // The sim camera renders at camera.rate_hz = 10: the page shows (nearly) every frame.
+        assert!(cam >= 9.0, "camera at {cam:.1} images/s, expected the camera's 10");
+        shot(&a, "02_logged_in").await;
+
+        // The shipped mission in table_near, run from the page.
+        a.find(Locator::Id("mission-select")).await.unwrap()
+            .select_by_value("reach_object").await.unwrap();
+        a.find(Locator::Id("check")).await.unwrap().click().await.unwrap();
+        until(&a, "mission checked", Duration::from_secs(10),
+            "return /valid/.test(document.getElementById('mission-reply').textContent)").await;
+        a.find(Locator::Id("run")).await.unwrap().click().await.unwrap();
+        until(&a, "mission running", Duration::from_secs(20),
+            "const m = window.robuter.state.sa.mission; return !!(m && m.line)").await;
+        shot(&a, "03_mission_running").await;
+        until(&a, "mission done", Duration::from_secs(240),
+            "const m = window.robuter.state.sa.mission; return !!(m && m.end)").await;
+        shot(&a, "04_mission_end").await;
+        let end = js(&a, "return window.robuter.state.sa.mission.end").await;
+        assert!(end.as_str().unwrap().starts_with("mission done"), "the mission ended: {end}");
+        let cam = js(&a, "return window.robuter.cameraRate").await.as_f64().unwrap();
+        println!("camera images in the page while the mission ran: {cam:.1} /s");
+
+        // Direct mode from the mode selector.
+        a.find(Locator::Id("mode")).await.unwrap().select_by_value("direct").await.unwrap();
+        until(&a, "direct mode", Duration::from_secs(10),
+            "return window.robuter.state.sa.control === 'direct'").await;
+        until_still(&mut w, Duration::from_secs(10)).await;
+
+        // Hold a direction button: the base moves; release: it stops.
+        let p0 = w.pose();
+        press(&a, "back").await;
+        tokio::time::sleep(Duration::from_millis(1500)).await;
+        shot(&a, "05_holding_back").await;
+        let p1 = w.pose();
+        unpress(&a).await;
+        let released = Instant::now();
+        println!("held ▼ 1.5 s: moved {:.3} m", moved(p0, p1));
+        assert!(moved(p0, p1) > 0.05, "holding ▼ moved the base only {:.4} m", moved(p0, p1));
+        let still = until_still(&mut w, Duration::from_secs(2)).await;
+        println!("released: still after {:.0} ms", released.elapsed().as_secs_f64() * 1e3);
+        assert!(still < Duration::from_secs(2));
+        shot(&a, "06_released").await;
+
+        // Button press → first wheel command on the CAN bus.
+        let can = CanWatch::start(&r.id);
+        let mut lat = Vec::new();
+        for i in 0..PRESSES {
+            let btn = if i % 2 == 0 { "left" } else { "right" };
+            let start = Instant::now();
+            while can.moving.load(Ordering::Relaxed) {
+                assert!(start.elapsed() < Duration::from_secs(3), "the wheels never stopped");
+                tokio::time::sleep(Duration::from_millis(5)).await;
+            }
+            can.arm();
+            press(&a, btn).await;
+            let start = Instant::now();
+            while can.seen().is_none() {
+                assert!(start.elapsed() < Duration::from_secs(3), "press {i}: no wheel command");
+                tokio::time::sleep(Duration::from_millis(1)).await;
+            }
+            unpress(&a).await;
+            let pressed = js(&a, "return window.robuter.lastPress").await.as_f64().unwrap();
+            lat.push(can.seen().unwrap() - pressed);
+        }
+        drop(can);
+        lat.sort_by(f64::total_cmp);
+        println!(
+            "button press in the browser → first wheel command on the CAN bus, {} presses: p50 {:.1} ms, p99 {:.1} ms, max {:.1} ms",
+            lat.len(), percentile(&lat, 0.5), percentile(&lat, 0.99), lat[lat.len() - 1]
+        );
+        assert!(lat[0] > 0.0, "a wheel command before the press: clocks disagree ({:.1} ms)", lat[0]);
+        until_still(&mut w, Duration::from_secs(3)).await;
+
+        // A joint slider: End takes it to Q6's upper limit; the joint follows, within it.
+        let q_max: f64 = js(&a, "return window.robuter.config.q_max[5]").await.as_f64().unwrap();
+        let slider = a.find(Locator::Id("q5")).await.unwrap();
+        slider.send_keys("\u{E010}").await.unwrap(); // End
+        let start = Instant::now();
+        let mut highest = f64::MIN;
+        loop {
+            let q = w.arm().q[5];
+            highest = highest.max(q);
+            if (q - q_max).abs() < 0.01 {
+                break;
+            }
+            assert!(start.elapsed() < Duration::from_secs(30), "Q6 at {q:.4} rad, never reached its limit {q_max:.4}");
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        highest = highest.max(w.arm().q[5]);
+        println!("Q6 followed the slider to {:.4} rad (limit {q_max:.4}, highest seen {highest:.4})", w.arm().q[5]);
+        assert!(highest <= q_max + 1e-3, "Q6 went past its limit: {highest} > {q_max}");
+        shot(&a, "07_slider").await;
+
+        // A second operator sees the state, but their commands are refused and counted.
+        let b = open_browser(&driver, &chromium, &dir.join("profile-b")).await;
+        login(&b, r.port, "bob", "bob-pw").await;
+        until(&b, "bob sees the state", Duration::from_secs(20),
+            "return !!(window.robuter.state && window.robuter.state.base && window.robuter.session)").await;
+        let seq0 = js(&b, "return window.robuter.state.base.seq").await.as_u64().unwrap();
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let seq1 = js(&b, "return window.robuter.state.base.seq").await.as_u64().unwrap();
+        assert!(seq1 > seq0, "bob's page is not updated");
+        assert_eq!(js(&b, "return window.robuter.session.control").await, json!(false));
+        let before = counters(&b).await["not_holder"].as_u64().unwrap();
+        let p0 = w.pose();
+        press(&b, "back").await;
+        tokio::time::sleep(Duration::from_millis(800)).await;
+        unpress(&b).await;
+        b.find(Locator::Id("mode")).await.unwrap().select_by_value("supervisory").await.unwrap();
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        shot(&b, "08_second_operator_refused").await;
+        let after = counters(&b).await["not_holder"].as_u64().unwrap();
+        println!("bob's commands refused: {}", after - before);
+        assert!(after >= before + 5, "bob's commands were not refused ({before} → {after})");
+        assert!(moved(p0, w.pose()) < 2e-3, "bob moved the base");
+        assert!(js(&b, "return document.getElementById('reply').textContent").await
+            .as_str().unwrap().contains("alice holds control"));
+        assert_eq!(js(&a, "return window.robuter.state.sa.control").await, json!("direct"));
+
+        // Malformed and oversized messages from the holder: refused, counted, nothing moves.
+        let c0 = counters(&a).await;
+        let p0 = w.pose();
+        js(&a, r#"const ws = window.robuter.ws;
+            ws.send('not json'); ws.send('{"t":"base","v":5,"w":0}');
+            ws.send('{"t":"base","v":1,"w":0,"turbo":true}'); ws.send('{"t":"fly"}');
+            ws.send(JSON.stringify({t:'base', v:1, w:0, pad:'x'.repeat(20000)}));
+            ws.send(new Uint8Array([1,2,3])); return true"#).await;
+        tokio::time::sleep(Duration::from_millis(800)).await;
+        let c1 = counters(&a).await;
+        let d = |k: &str| c1[k].as_u64().unwrap() - c0[k].as_u64().unwrap();
+        println!("refused: malformed {}, oversized {}", d("malformed"), d("oversized"));
+        assert_eq!((d("malformed"), d("oversized")), (5, 1));
+        assert!(moved(p0, w.pose()) < 2e-3, "a refused message moved the base");
+        assert_eq!(js(&a, "return window.robuter.ws.readyState").await, json!(1), "the socket closed");
+
+        // The emergency stop, from the keyboard while the base drives: everything stops.
+        let keys = KeyActions::new("keys".into()).then(KeyAction::Down { value: '\u{E015}' }); // ArrowDown
+        a.find(Locator::Id("plan")).await.unwrap().click().await.unwrap();
+        a.perform_actions(keys).await.unwrap();
+        tokio::time::sleep(Duration::from_millis(700)).await;
+        assert!(w.base().v < -0.01, "ArrowDown does not drive the base back");
+        let esc = KeyActions::new("keys".into())
+            .then(KeyAction::Down { value: '\u{E00C}' })
+            .then(KeyAction::Up { value: '\u{E00C}' });
+        a.perform_actions(esc).await.unwrap();
+        let stopped_at = Instant::now();
+        until_still(&mut w, Duration::from_secs(3)).await;
+        println!("emergency stop: still after {:.0} ms", stopped_at.elapsed().as_secs_f64() * 1e3);
+        until(&a, "estop shown", Duration::from_secs(3),
+            "const s = window.robuter.state; return /estop/.test(s.base.flags) && /estop/.test(s.arm.flags)").await;
+        shot(&a, "09_estop").await;
+        let up = KeyActions::new("keys".into()).then(KeyAction::Up { value: '\u{E015}' });
+        a.perform_actions(up).await.unwrap();
+        // Latched: a direction does nothing until Reset.
+        let p0 = w.pose();
+        press(&a, "back").await;
+        tokio::time::sleep(Duration::from_millis(600)).await;
+        unpress(&a).await;
+        assert!(moved(p0, w.pose()) < 2e-3, "the base moved with the emergency stop latched");
+        a.find(Locator::Id("reset")).await.unwrap().click().await.unwrap();
+        until(&a, "estop released", Duration::from_secs(3),
+            "const s = window.robuter.state; return !/estop/.test(s.base.flags) && !/estop/.test(s.arm.flags)").await;
+        shot(&a, "10_reset").await;
+
+        // Alice's page goes away: her lease lapses and bob may take control.
+        a.close().await.unwrap();
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        b.find(Locator::Id("take")).await.unwrap().click().await.unwrap();
+        until(&b, "bob takes control", Duration::from_secs(5),
+            "return window.robuter.session.control === true").await;
+        shot(&b, "11_bob_in_control").await;
+        b.close().await.unwrap();
+    });
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// One raw HTTP request; the status code and the body.
+fn http(port: u16, request: &str) -> (u16, String) {
+    let mut s = TcpStream::connect(("127.0.0.1", port)).expect("connecting");
+    s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+    s.write_all(request.as_bytes()).unwrap();
+    let mut out = Vec::new();
+    let _ = s.read_to_end(&mut out);
+    let text = String::from_utf8_lossy(&out).into_owned();
+    let code = text
+        .split_whitespace()
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .unwrap_or(0);
+    (code, text)
+}
+
+#[test]
+fn without_a_login_nothing_but_the_page_is_served_and_refusals_are_counted() {
+    let _g = serial();
+    let dir = temp_dir("nologin");
+    let ops = operators_file(&dir);
+    let r = bring_up("weblogin", "table_near", &ops, false);
+    let get = |path: &str, extra: &str| {
+        http(
+            r.port,
+            &format!(
+                "GET {path} HTTP/1.1\r\nHost: 127.0.0.1:{}\r\nConnection: close\r\n{extra}\r\n",
+                r.port
+            ),
+        )
+    };
+    assert_eq!(get("/", "").0, 200);
+    for path in ["/config", "/camera.png", "/counters"] {
+        assert_eq!(get(path, "").0, 401, "{path} without a login");
+    }
+    let upgrade = "Upgrade: websocket\r\nConnection: Upgrade\r\nSec-WebSocket-Version: 13\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n";
+    assert_eq!(get("/ws", upgrade).0, 401, "a WebSocket without a login");
+    assert_eq!(
+        get(
+            "/ws",
+            &format!("{upgrade}Cookie: robuter_session=0123456789abcdef\r\n")
+        )
+        .0,
+        401
+    );
+    let login = |body: &str| {
+        http(
+            r.port,
+            &format!(
+                "POST /login HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}",
+                body.len()
+            ),
+        )
+    };
+    assert_eq!(login(r#"{"name":"alice","password":"bob-pw"}"#).0, 401);
+    assert_eq!(login(r#"{"name":"mallory","password":"x"}"#).0, 401);
+    assert_eq!(login(r#"{"name":"alice"}"#).0, 400);
+    let (code, text) = login(r#"{"name":"alice","password":"alice-pw"}"#);
+    assert_eq!(code, 200, "{text}");
+    let cookie = text
+        .lines()
+        .find_map(|l| l.strip_prefix("set-cookie: "))
+        .and_then(|c| c.split(';').next())
+        .expect("a session cookie")
+        .to_owned();
+    // A page from another site cannot open the socket with the cookie.
+    let (code, _) = get(
+        "/ws",
+        &format!("{upgrade}Cookie: {cookie}\r\nOrigin: http://evil.example\r\n"),
+    );
+    assert_eq!(code, 403);
+    let (code, body) = get("/counters", &format!("Cookie: {cookie}\r\n"));
+    assert_eq!(code, 200);
+    let json: Value = serde_json::from_str(body.split("\r\n\r\n").nth(1).unwrap_or(""))
+        .or_else(|_| {
+            // chunked: the JSON object is between the first '{' and the last '}'
+            let (s, e) = (body.find('{').unwrap(), body.rfind('}').unwrap());
+            serde_json::from_str(&body[s..=e])
+        })
+        .expect("counters JSON");
+    println!("counters: {json}");
+    assert_eq!(json["counters"]["login_failed"], json!(3));
+    assert_eq!(json["counters"]["unauthenticated"], json!(6));
+    let _ = std::fs::remove_dir_all(&dir);
+}
