@@ -81,6 +81,17 @@ pub enum Cmd {
         #[arg(long)]
         operators: Option<PathBuf>,
     },
+    /// Keyboard teleoperation in this terminal (direct mode): arrows/WASD drive the base,
+    /// 1-6 pick a joint and +/- jog it, o/g gripper, space stops, x e-stop, q quits.
+    Teleop {
+        /// Fraction of the knowledge base's speed limits.
+        #[arg(long, default_value_t = 0.5)]
+        speed: f64,
+        /// How long one key press holds its command (ms): longer than the terminal's
+        /// auto-repeat delay.
+        #[arg(long, default_value_t = 600)]
+        hold_ms: u64,
+    },
     /// Drive the base to a target (X m, Y m, θ degrees) and follow it until reached.
     Drive {
         /// X (m).
@@ -232,6 +243,15 @@ pub fn main_with_args(args: Vec<OsString>) -> Result<()> {
             record,
             two_sites,
             (!no_web).then_some((web, operators)),
+        ),
+        Cmd::Teleop { speed, hold_ms } => supervisor::teleop::run(
+            &kb,
+            &robot,
+            supervisor::teleop::TeleopOptions {
+                speed,
+                hold: Duration::from_millis(hold_ms),
+            },
+            stop_flag()?,
         ),
         Cmd::Drive {
             x,

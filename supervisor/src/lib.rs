@@ -1,7 +1,8 @@
 //! The Supervisory Agent's side of the controller (paper §4, §6.5): the agent itself
 //! ([`agent`]: supervision of the other agents, the mission decision, missions run as
 //! requests to PLARA and PLMRA), missions as files ([`mission`]), the operator console's
-//! shell commands ([`console`]), the console as a web page ([`web`]) and the `supervisor` process ([`cli`]). It depends on
+//! shell commands ([`console`]), the console as a web page ([`web`]), keyboard teleoperation in a terminal
+//! ([`teleop`]) and the `supervisor` process ([`cli`]). It depends on
 //! `rt-core` only and talks to the other agents through services; the `robot` launcher
 //! that starts every process is its own crate.
 #![warn(missing_docs)]
@@ -10,4 +11,5 @@ pub mod agent;
 pub mod cli;
 pub mod console;
 pub mod mission;
+pub mod teleop;
 pub mod web;
