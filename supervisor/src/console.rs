@@ -409,6 +409,29 @@ impl Console {
         }
     }
 
+    /// A request to a piloting agent with a fresh id and a deadline `timeout` from now,
+    /// not sent: the web console sends it with [`Console::send_request`] until
+    /// [`Console::piloting_report`] has its report (it never blocks).
+    pub fn new_request(&mut self, req: Request, timeout: Duration) -> Request {
+        Request {
+            id: self.request_id(),
+            deadline_ns: now_ns().saturating_add(timeout.as_nanos() as u64),
+            ..req
+        }
+    }
+
+    /// Sends a request (again) to a piloting agent, stamped now; the agent takes each id
+    /// once.
+    pub fn send_request(&mut self, to: Piloting, req: &mut Request) -> Result<()> {
+        req.header = self.header();
+        services::publish(&self.piloting(to).request, *req).context("publishing a request")
+    }
+
+    /// The report of the console's request `id` from a piloting agent, if it came.
+    pub fn piloting_report(&mut self, to: Piloting, id: u64) -> Option<Report> {
+        report_from(&self.piloting(to).report, agent::CONSOLE, id)
+    }
+
     fn piloting(&self, to: Piloting) -> &PilotingPorts {
         match to {
             Piloting::Plara => &self.plara,

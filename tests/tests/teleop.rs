@@ -107,13 +107,18 @@ fn teleop_through_a_pty_drives_while_keys_come_and_stops_on_space_and_when_they_
     assert_eq!(r, 0, "openpty");
     // SAFETY: both are fresh descriptors from openpty, owned from here on.
     let (master, slave) = unsafe { (File::from_raw_fd(m), OwnedFd::from_raw_fd(s)) };
-    let mut teleop = Command::new(ROBOT)
+    let child = Command::new(ROBOT)
         .args(["--robot", &id, "teleop", "--hold-ms", "500"])
         .stdin(Stdio::from(slave.try_clone().unwrap()))
         .stdout(Stdio::from(slave.try_clone().unwrap()))
         .stderr(Stdio::from(slave))
         .spawn()
         .expect("starting robot teleop");
+    // Killed when the test ends, passed or failed.
+    let mut teleop = Proc {
+        name: "teleop".into(),
+        child,
+    };
     // Drain what teleop prints, or it blocks on a full terminal.
     let screen = Arc::new(Mutex::new(Vec::new()));
     let mut reader = master.try_clone().unwrap();
@@ -179,7 +184,7 @@ fn teleop_through_a_pty_drives_while_keys_come_and_stops_on_space_and_when_they_
     master.write_all(b"q").unwrap();
     let start = Instant::now();
     let code = loop {
-        if let Some(st) = teleop.try_wait().unwrap() {
+        if let Some(st) = teleop.child.try_wait().unwrap() {
             break st.code();
         }
         assert!(

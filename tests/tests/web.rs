@@ -462,14 +462,32 @@ fn the_console_in_a_browser_drives_the_robot_runs_a_mission_and_refuses_watchers
         until(&a, "state", Duration::from_secs(30),
             "return !!(window.robuter.state && window.robuter.state.base && window.robuter.state.arm && window.robuter.session && window.robuter.session.control)").await;
         assert_eq!(counters(&a).await["login_failed"], json!(1));
-        tokio::time::sleep(Duration::from_millis(4500)).await;
+        // The camera's own rate over the page's last window, read on the bus.
+        let cam_node = node(&format!("web-cam-{}", r.id));
+        let cam_sub = services::subscriber::<services::CameraTopic>(&cam_node, &r.id).unwrap();
+        tokio::time::sleep(Duration::from_millis(2000)).await;
+        while let Ok(Some(_)) = cam_sub.receive() {}
+        let window = Instant::now();
+        let mut frames = 0;
+        while window.elapsed() < Duration::from_millis(2500) {
+            while let Ok(Some(_)) = cam_sub.receive() {
+                frames += 1;
+            }
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        let source = frames as f64 / window.elapsed().as_secs_f64();
+        drop(cam_sub);
         let rate = js(&a, "return window.robuter.rate").await.as_f64().unwrap();
         let cam = js(&a, "return window.robuter.cameraRate").await.as_f64().unwrap();
         let work = js(&a, "return [window.robuter.drawMs, window.robuter.state.bridge_us]").await;
-        println!("the page's state updates: {rate} /s; camera images: {cam:.1} /s; page draw ms, bridge µs: {work}");
+        println!("the page's state updates: {rate} /s; camera images: {cam:.1} /s (the camera sent {source:.1} /s); page draw ms, bridge µs: {work}");
         assert!(rate >= 20.0, "state at {rate} updates/s, expected ≥ 20");
-        // The sim camera renders at camera.rate_hz = 10: the page shows (nearly) every frame.
-        assert!(cam >= 9.0, "camera at {cam:.1} images/s, expected the camera's 10");
+        // The sim camera renders at camera.rate_hz = 10 when the machine keeps up: the page
+        // shows (nearly) every frame it sends.
+        assert!(
+            cam >= 0.8 * source,
+            "camera at {cam:.1} images/s in the page, the camera sent {source:.1}/s"
+        );
         shot(&a, "02_logged_in").await;
 
         // The shipped mission in table_near, run from the page.
@@ -489,6 +507,14 @@ fn the_console_in_a_browser_drives_the_robot_runs_a_mission_and_refuses_watchers
         assert!(end.as_str().unwrap().starts_with("mission done"), "the mission ended: {end}");
         let cam = js(&a, "return window.robuter.cameraRate").await.as_f64().unwrap();
         println!("camera images in the page while the mission ran: {cam:.1} /s");
+
+        // Move Gripper to 12 cm above the block (R_A, the base may not move).
+        a.find(Locator::Id("gmove")).await.unwrap().click().await.unwrap();
+        until(&a, "Move Gripper done", Duration::from_secs(60),
+            "const g = window.robuter.state.move_gripper; return !!(g && g.end)").await;
+        let g = js(&a, "return window.robuter.state.move_gripper.end").await;
+        println!("Move Gripper from the page: {g}");
+        assert!(g.as_str().unwrap().contains(": done"), "Move Gripper ended: {g}");
 
         // Direct mode from the mode selector.
         a.find(Locator::Id("mode")).await.unwrap().select_by_value("direct").await.unwrap();
@@ -510,6 +536,23 @@ fn the_console_in_a_browser_drives_the_robot_runs_a_mission_and_refuses_watchers
         println!("released: still after {:.0} ms", released.elapsed().as_secs_f64() * 1e3);
         assert!(still < Duration::from_secs(2));
         shot(&a, "06_released").await;
+
+        // A gamepad (the Gamepad API, faked in the page): the stick drives only while the
+        // dead-man button (L1) is held.
+        js(&a, r#"window.__pad = { id: 'test pad', axes: [0, 1, 0, 0],
+            buttons: Array.from({ length: 8 }, () => ({ pressed: false, value: 0 })) };
+            navigator.getGamepads = () => [window.__pad]; return true"#).await;
+        let p0 = w.pose();
+        tokio::time::sleep(Duration::from_millis(800)).await;
+        assert!(moved(p0, w.pose()) < 2e-3, "the stick moved the base without the dead-man button");
+        js(&a, "window.__pad.buttons[4].pressed = true; return true").await;
+        tokio::time::sleep(Duration::from_millis(1200)).await;
+        let p1 = w.pose();
+        println!("gamepad with the dead-man held 1.2 s: moved {:.3} m", moved(p0, p1));
+        assert!(moved(p0, p1) > 0.03, "the gamepad did not drive the base");
+        js(&a, "window.__pad.buttons[4].pressed = false; return true").await;
+        until_still(&mut w, Duration::from_secs(2)).await;
+        js(&a, "navigator.getGamepads = () => []; return true").await;
 
         // Button press → first wheel command on the CAN bus.
         let can = CanWatch::start(&r.id);

@@ -4,18 +4,21 @@
 //! camera image as PNG when a page asks for it) for the web tasks to copy out. A slow
 //! page waits on its own socket; this loop never waits on a page.
 
-use crate::console::{Console, SaConsole, final_line, flag_names, progress_line};
+use crate::console::{
+    Console, Piloting, SaConsole, final_line, flag_names, progress_line, report_line,
+};
 use crate::mission::{MissionFile, Step};
 use anyhow::Result;
 use rt_core::config::KnowledgeBase;
 use rt_core::cycle::now_ns;
 use rt_core::frames::{
     AgentStatus, ArmCommand, BaseCommand, CameraFrame, LaserScan, LinkStatus, LocatedObjects,
-    Mission, SonarRing,
+    Mission, Request, SonarRing, request_option,
 };
 use rt_core::odometry::Pose2;
 use rt_core::requests::{
-    ArmCmdKind, BaseCmdKind, ControlMode, Lease, MissionState, Mode, PlanState, SaCmdKind,
+    ArmCmdKind, BaseCmdKind, ControlMode, FrameRef, Lease, MissionState, Mode, PlanState,
+    RequestKind, SaCmdKind,
 };
 use rt_core::services::{
     self, CameraTopic, LaserTopic, LinkStatusTopic, LocatedObjectsTopic, SonarTopic, Sub,
@@ -76,10 +79,28 @@ pub enum Order {
     Gripper(bool),
     /// Base target in R_A.
     Target(Pose2),
+    /// Move Gripper(point) in a frame (a `FrameRef` code), PLMRA allowed to move the base
+    /// or not.
+    MoveGripper {
+        /// The point (m).
+        p: [f64; 3],
+        /// `FrameRef` code.
+        frame: u32,
+        /// ALLOW_BASE_MOVE.
+        base_move: bool,
+    },
     /// Run a checked mission.
     Run(Box<MissionFile>),
     /// SA commands.
     Sa(SaCmdKind),
+}
+
+/// The `FrameRef` code of a frame's name on the page.
+pub fn frame_named(name: &str) -> Option<u32> {
+    FrameRef::ALL
+        .iter()
+        .find(|f| f.name() == name)
+        .map(|f| f.code())
 }
 
 /// The newest camera image (PNG) and its frame's stamp (`stamp_ns`).
@@ -91,6 +112,14 @@ struct Running {
     frame: Mission,
     sent: Instant,
     seen: bool,
+    end: Option<String>,
+}
+
+/// A Move Gripper request sent to PLARA, and its end.
+struct GripperRequest {
+    req: Request,
+    point: [f64; 3],
+    sent: Instant,
     end: Option<String>,
 }
 
@@ -110,6 +139,7 @@ struct Bridge {
     arm_lease: Option<Lease<ArmCommand>>,
     base_lease: Option<Lease<BaseCommand>>,
     mission: Option<Running>,
+    gripper_request: Option<GripperRequest>,
     started: Instant,
     snapshots: u64,
     /// How long the last snapshot took (µs).
@@ -141,6 +171,7 @@ pub fn run(
         arm_lease: None,
         base_lease: None,
         mission: None,
+        gripper_request: None,
         started: Instant::now(),
         snapshots: 0,
         work_us: 0.0,
@@ -155,7 +186,11 @@ pub fn run(
         b.follow();
         let now = Instant::now();
         if now >= next_snapshot {
-            next_snapshot = now + SNAPSHOT_PERIOD;
+            // On a fixed schedule (a late one moves it on rather than bursting).
+            next_snapshot += SNAPSHOT_PERIOD;
+            if next_snapshot < now {
+                next_snapshot = now + SNAPSHOT_PERIOD;
+            }
             let t = Instant::now();
             b.poll();
             let snap = b.snapshot().to_string();
@@ -235,6 +270,33 @@ impl Bridge {
                 self.console.renew_base(&mut lease);
                 self.base_lease = Some(lease);
             }
+            Order::MoveGripper {
+                p,
+                frame,
+                base_move,
+            } => {
+                let mut target = [0.0; 16];
+                target[..3].copy_from_slice(&p);
+                let req = Request {
+                    kind: RequestKind::MoveGripperPoint.code(),
+                    frame,
+                    target,
+                    options: if base_move {
+                        request_option::ALLOW_BASE_MOVE
+                    } else {
+                        0
+                    },
+                    ..Request::default()
+                };
+                let mut req = self.console.new_request(req, TARGET_TIMEOUT);
+                self.console.send_request(Piloting::Plara, &mut req)?;
+                self.gripper_request = Some(GripperRequest {
+                    req,
+                    point: p,
+                    sent: Instant::now(),
+                    end: None,
+                });
+            }
             Order::Run(m) => {
                 let mut frame = self.sa.mission_frame(&m);
                 self.sa.send_mission(&mut frame)?;
@@ -272,6 +334,17 @@ impl Bridge {
         {
             self.console.renew_base(&mut l);
             self.base_lease = Some(l);
+        }
+        if let Some(g) = &mut self.gripper_request
+            && g.end.is_none()
+        {
+            if let Some(r) = self.console.piloting_report(Piloting::Plara, g.req.id) {
+                g.end = Some(report_line(&r));
+            } else if g.sent.elapsed() > Duration::from_millis(200) {
+                // Again until the report: PLARA takes each id once.
+                let _ = self.console.send_request(Piloting::Plara, &mut g.req);
+                g.sent = Instant::now();
+            }
         }
         let p = self.sa.poll();
         if let Some(run) = &mut self.mission {
@@ -411,6 +484,9 @@ impl Bridge {
             "laser": laser, "link": link, "objects": objects, "sa": sa,
             "truth": c.last_truth.map(|t| json!({ "pose": t.base_pose, "contacts": t.contacts })),
             "bridge_us": self.work_us,
+            "move_gripper": self.gripper_request.as_ref().map(|g| json!({
+                "point": g.point, "end": g.end,
+            })),
         })
     }
 }

@@ -561,6 +561,20 @@ impl Conn {
             ClientMsg::Joints { q } => Order::Joints(q),
             ClientMsg::Gripper { close } => Order::Gripper(close),
             ClientMsg::Target { x, y, th } => Order::Target(Pose2 { x, y, theta: th }),
+            ClientMsg::MoveGripper {
+                x,
+                y,
+                z,
+                frame,
+                base_move,
+            } => match bridge::frame_named(&frame) {
+                Some(frame) => Order::MoveGripper {
+                    p: [x, y, z],
+                    frame,
+                    base_move,
+                },
+                None => return Some(self.refused(app, Refusal::OutOfRange)),
+            },
             ClientMsg::Run { name, toml } => match load_mission(app, name, toml) {
                 Ok(m) => Order::Run(Box::new(m)),
                 Err(e) => {

@@ -63,6 +63,19 @@ pub enum ClientMsg {
         /// θ (rad).
         th: f64,
     },
+    /// Move Gripper(point): PLARA moves O_E to (x, y, z) m in `frame`.
+    MoveGripper {
+        /// X (m).
+        x: f64,
+        /// Y (m).
+        y: f64,
+        /// Z (m).
+        z: f64,
+        /// absolute (R_A), base (R_B) or arm (R_M).
+        frame: String,
+        /// PLMRA may move the base first when the point is outside the workspace.
+        base_move: bool,
+    },
     /// Check a mission: a shipped one by `name`, or a file's text in `toml`.
     Check {
         /// A shipped mission's name.
@@ -122,6 +135,10 @@ impl ClientMsg {
             Self::Jog { qd } => qd.iter().all(|x| unit(*x)),
             Self::Joints { q } => q.iter().all(|x| x.is_finite()),
             Self::Target { x, y, th } => [x, y, th].iter().all(|v| v.is_finite()),
+            Self::MoveGripper { x, y, z, frame, .. } => {
+                [x, y, z].iter().all(|v| v.is_finite() && v.abs() < 100.0)
+                    && ["absolute", "base", "arm"].contains(&frame.as_str())
+            }
             Self::Check { name, toml } | Self::Run { name, toml } => {
                 name.is_some() != toml.is_some()
             }

@@ -170,6 +170,7 @@ function buildArm() {
     bars.insertAdjacentHTML('beforeend', `<div>Q${j + 1} <span id="jl${j}"></span><div class="bar"><b id="jt${j}"></b><i id="jb${j}"></i></div></div>`);
   }
 }
+$('gmove').onclick = () => send({ t: 'move_gripper', x: +$('gx').value, y: +$('gy').value, z: +$('gz').value, frame: $('gframe').value, base_move: $('gbase').checked });
 $('gopen').onclick = () => send({ t: 'gripper', close: false });
 $('gclose').onclick = () => send({ t: 'gripper', close: true });
 $('stoparm').onclick = () => send({ t: 'stop', part: 'arm' });
@@ -258,6 +259,7 @@ function draw(s) {
     $('mission-end').textContent = m.end || '';
     $('mission-end').className = m.end ? (/done/.test(m.end) ? 'good' : 'bad') : '';
   }
+  if (s.move_gripper) $('gresult').textContent = 'Move Gripper(' + s.move_gripper.point.map((x) => x.toFixed(3)).join(', ') + '): ' + (s.move_gripper.end || 'running');
   drawOverlay(s);
 }
 
