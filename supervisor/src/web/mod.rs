@@ -417,7 +417,13 @@ async fn connection(app: Arc<App>, name: String, mut socket: WebSocket) {
                         let over = b.len() > protocol::MAX_MESSAGE;
                         Some(conn.refused(&app, if over { Refusal::Oversized } else { Refusal::Malformed }))
                     }
-                    Some(Ok(Message::Close(_))) | None | Some(Err(_)) => break,
+                    Some(Ok(Message::Close(_))) | None => break,
+                    Some(Err(e)) => {
+                        // A frame past WS_LIMIT ends here too: the socket closes unread.
+                        Counters::bump(&app.access.counters.malformed);
+                        app.access.log(&conn.name, &format!("WebSocket error, closed: {e}"));
+                        break;
+                    }
                     Some(Ok(_)) => None,
                 };
                 if let Some(r) = reply
