@@ -676,6 +676,13 @@ fn the_console_in_a_browser_drives_the_robot_runs_a_mission_and_refuses_watchers
             "const s = window.robuter.state; return !/estop/.test(s.base.flags) && !/estop/.test(s.arm.flags)").await;
         shot(&a, "10_reset").await;
 
+        // A message past the WebSocket's own limit (256 KiB) closes the socket unread,
+        // counted; the page connects again and holds control again.
+        let over0 = counters(&a).await["oversized"].as_u64().unwrap();
+        js(&a, "window.robuter.ws.send('x'.repeat(300 * 1024)); return true").await;
+        until(&a, "a huge message counted", Duration::from_secs(5),
+            &format!("const s = window.robuter.session; return s.counters.oversized > {over0} && s.control")).await;
+
         // Alice's page goes away: her lease lapses and bob may take control.
         a.close().await.unwrap();
         tokio::time::sleep(Duration::from_millis(500)).await;

@@ -419,9 +419,13 @@ async fn connection(app: Arc<App>, name: String, mut socket: WebSocket) {
                     }
                     Some(Ok(Message::Close(_))) | None => break,
                     Some(Err(e)) => {
-                        // A frame past WS_LIMIT ends here too: the socket closes unread.
-                        Counters::bump(&app.access.counters.malformed);
-                        app.access.log(&conn.name, &format!("WebSocket error, closed: {e}"));
+                        // A message past WS_LIMIT ends here: the socket closes unread.
+                        // (tungstenite's capacity error says "Message too long".)
+                        let e = e.to_string();
+                        if e.contains("too long") {
+                            Counters::bump(&app.access.counters.oversized);
+                        }
+                        app.access.log(&conn.name, &format!("WebSocket closed: {e}"));
                         break;
                     }
                     Some(Ok(_)) => None,
