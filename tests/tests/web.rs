@@ -490,6 +490,22 @@ fn the_console_in_a_browser_drives_the_robot_runs_a_mission_and_refuses_watchers
         );
         shot(&a, "02_logged_in").await;
 
+        // An uploaded mission file with a bad key: refused with its reason; fixed: valid.
+        let bad = dir.join("bad_mission.toml");
+        std::fs::write(&bad, "[mission]\nname = \"x\"\nspeed = 3\n\n[[step]]\ndo = \"locate\"\nobject = 1\n").unwrap();
+        a.find(Locator::Id("mission-file")).await.unwrap()
+            .send_keys(&bad.display().to_string()).await.unwrap();
+        until(&a, "file read", Duration::from_secs(5),
+            "return /speed/.test(document.getElementById('mission-text').value)").await;
+        a.find(Locator::Id("check")).await.unwrap().click().await.unwrap();
+        until(&a, "bad mission refused", Duration::from_secs(10),
+            "const r = window.robuter.replies; return r.length > 0 && !r[r.length - 1].ok").await;
+        let why = js(&a, "return document.getElementById('mission-reply').textContent").await;
+        println!("uploaded mission with a bad key: {why}");
+        assert!(why.as_str().unwrap().contains("speed"), "the refusal does not name the key: {why}");
+        shot(&a, "03a_bad_mission_file").await;
+        js(&a, "document.getElementById('mission-text').value = ''; return true").await;
+
         // The shipped mission in table_near, run from the page.
         a.find(Locator::Id("mission-select")).await.unwrap()
             .select_by_value("reach_object").await.unwrap();

@@ -529,10 +529,10 @@ impl Conn {
             ClientMsg::Check { name, toml } => {
                 return Some(match load_mission(app, name, toml) {
                     Ok(m) => {
-                        json!({ "t": "reply", "ok": true, "text": format!("mission `{}` is valid: {} ({} steps)", m.name, m.description, m.steps.len()),
+                        json!({ "t": "reply", "ok": true, "mission": true, "text": format!("mission `{}` is valid: {} ({} steps)", m.name, m.description, m.steps.len()),
                                 "steps": m.steps.iter().map(|s| s.describe()).collect::<Vec<_>>() })
                     }
-                    Err(e) => json!({ "t": "reply", "ok": false, "text": format!("{e:#}") }),
+                    Err(e) => mission_reply(false, format!("{e:#}")),
                 });
             }
             _ => {}
@@ -590,7 +590,7 @@ impl Conn {
                 Err(e) => {
                     app.access
                         .log(&self.name, &format!("mission refused: {e:#}"));
-                    return Self::reply(false, format!("{e:#}"));
+                    return Some(mission_reply(false, format!("{e:#}")));
                 }
             },
             ClientMsg::Abort => Order::Sa(SaCmdKind::Abort),
@@ -616,6 +616,11 @@ impl Conn {
             }
         }
     }
+}
+
+/// A reply about a mission file (the page shows it in the missions panel).
+fn mission_reply(ok: bool, text: String) -> serde_json::Value {
+    json!({ "t": "reply", "ok": ok, "mission": true, "text": text })
 }
 
 /// A shipped mission by name (never a path from the page), or an uploaded file's text;

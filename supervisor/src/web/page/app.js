@@ -65,7 +65,7 @@ function showSession(s) {
 function showReply(m) {
   $('reply').textContent = m.text;
   $('reply').className = m.ok ? 'good' : 'bad';
-  if (m.steps || /mission|step/i.test(m.text)) {
+  if (m.mission) {
     $('mission-reply').textContent = m.text + (m.steps ? '\n' + m.steps.map((s, i) => (i + 1) + '. ' + s).join('\n') : '');
   }
 }
