@@ -796,3 +796,39 @@ fn without_a_login_nothing_but_the_page_is_served_and_refusals_are_counted() {
     assert_eq!(json["counters"]["unauthenticated"], json!(6));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_mission_impossible_shows_its_reason_in_the_page() {
+    let Some((chromium, chromedriver)) = browser() else {
+        return;
+    };
+    let _g = serial();
+    let dir = temp_dir("impossible");
+    let ops = operators_file(&dir);
+    let r = bring_up("webimp", "wide_table", &ops, true);
+    let driver = Driver::start(&chromedriver);
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    rt.block_on(async {
+        let a = open_browser(&driver, &chromium, &dir.join("profile")).await;
+        let mut w = Watch::new(&r.id);
+        login(&a, r.port, "alice", "alice-pw").await;
+        until(&a, "state", Duration::from_secs(30),
+            "return !!(window.robuter.state && window.robuter.state.base && window.robuter.state.arm && window.robuter.session && window.robuter.session.control)").await;
+        let p0 = w.pose();
+        a.find(Locator::Id("run")).await.unwrap().click().await.unwrap();
+        until(&a, "mission end", Duration::from_secs(180),
+            "const m = window.robuter.state.sa.mission; return !!(m && m.end)").await;
+        shot(&a, "12_mission_impossible").await;
+        let end = js(&a, "return document.getElementById('mission-end').textContent").await;
+        println!("the page says: {end}");
+        let end = end.as_str().unwrap();
+        assert!(end.starts_with("Mission impossible"), "the mission ended: {end}");
+        assert!(end.contains("blocked"), "no reason shown: {end}");
+        assert!(moved(p0, w.pose()) < 5e-3, "the base moved");
+        a.close().await.unwrap();
+    });
+    let _ = std::fs::remove_dir_all(&dir);
+}
