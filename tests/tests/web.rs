@@ -134,24 +134,46 @@ fn bring_up(tag: &str, world: &str, operators: &Path, robot_too: bool) -> Robot 
         ));
         procs.push(Proc::robot(ROBOT, &["supervisor", "run", "--robot", &id]));
     }
-    let listen = format!("127.0.0.1:{port}");
     let ops = operators.display().to_string();
-    procs.push(Proc::robot(
-        ROBOT,
-        &[
-            "supervisor",
-            "web",
-            "--listen",
-            &listen,
-            "--operators",
-            &ops,
-            "--world",
-            world,
-            "--robot",
-            &id,
-        ],
-    ));
-    wait_port(port, Duration::from_secs(20));
+    // A port free a moment ago can be taken as another connection's source port: the
+    // console then fails to listen and exits; try another.
+    let mut port = port;
+    for attempt in 0.. {
+        let listen = format!("127.0.0.1:{port}");
+        let mut web = Proc::robot(
+            ROBOT,
+            &[
+                "supervisor",
+                "web",
+                "--listen",
+                &listen,
+                "--operators",
+                &ops,
+                "--world",
+                world,
+                "--robot",
+                &id,
+            ],
+        );
+        let start = Instant::now();
+        while TcpStream::connect(("127.0.0.1", port)).is_err() && web.running() {
+            assert!(
+                start.elapsed() < Duration::from_secs(30),
+                "the web console does not listen"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        if web.running() {
+            procs.push(web);
+            break;
+        }
+        assert!(
+            attempt < 3,
+            "the web console exited at start, {} times",
+            attempt + 1
+        );
+        port = free_port();
+    }
     Robot {
         id,
         port,
