@@ -616,8 +616,8 @@ fn the_console_in_a_browser_drives_the_robot_runs_a_mission_and_refuses_watchers
         drop(can);
         lat.sort_by(f64::total_cmp);
         println!(
-            "button press in the browser → first wheel command on the CAN bus, {} presses: p50 {:.1} ms, p99 {:.1} ms, max {:.1} ms",
-            lat.len(), percentile(&lat, 0.5), percentile(&lat, 0.99), lat[lat.len() - 1]
+            "button press in the browser → first wheel command on the CAN bus, {} presses: min {:.1} ms, p50 {:.1} ms, p99 {:.1} ms, max {:.1} ms",
+            lat.len(), lat[0], percentile(&lat, 0.5), percentile(&lat, 0.99), lat[lat.len() - 1]
         );
         assert!(lat[0] > 0.0, "a wheel command before the press: clocks disagree ({:.1} ms)", lat[0]);
         until_still(&mut w, Duration::from_secs(3)).await;
