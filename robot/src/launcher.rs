@@ -762,7 +762,7 @@ fn sim(
             web_args.extend(["--operators".into(), f.display().to_string()]);
         }
         web_args.extend(common.iter().cloned());
-        children.push(ChildProc::spawn_in("web console", &web_args, offboard)?);
+        children.push(ChildProc::spawn_in(WEB_CONSOLE, &web_args, offboard)?);
         println!("the operator's web console: http://{addr}/");
     }
 
@@ -797,12 +797,20 @@ fn sim(
     }
     let mut last = Instant::now();
     while !over(&stop) {
-        for ch in &mut children {
-            if let Ok(Some(code)) = ch.child.try_wait() {
+        children.retain_mut(|ch| match ch.child.try_wait() {
+            // The web console is the operator's window, not part of the robot: without it
+            // (its port taken, say) the robot runs on, with the shell console.
+            Ok(Some(code)) if ch.name == WEB_CONSOLE => {
+                println!("the web console exited ({code}); the robot runs on without it");
+                false
+            }
+            Ok(Some(code)) => {
                 result = Err(anyhow::anyhow!("{} exited ({code})", ch.name));
                 stop.store(true, Ordering::Relaxed);
+                true
             }
-        }
+            _ => true,
+        });
         if last.elapsed() > Duration::from_secs(1) {
             print_status(&mut c);
             if let Some((_, sub)) = &link
@@ -823,6 +831,9 @@ fn sim(
     }
     result
 }
+
+/// The name of `robot sim`'s web console child.
+const WEB_CONSOLE: &str = "web console";
 
 /// One line for the off-board link's status.
 pub fn link_line(l: &rt_core::frames::LinkStatus) -> String {
