@@ -214,7 +214,9 @@ function drawOverlay(s) {
   cv.width = img.clientWidth; cv.height = img.clientHeight;
   const g = cv.getContext('2d'), k = img.clientWidth / img.naturalWidth;
   g.clearRect(0, 0, cv.width, cv.height);
-  if (!s.objects) return;
+  // PLARA's 2D extraction is of the image its last LOCATE captured: drawn over the live
+  // image only while it is that recent.
+  if (!s.objects || s.objects.age_ms > 3000) return;
   g.strokeStyle = '#22c55e'; g.lineWidth = 2; g.fillStyle = '#22c55e'; g.font = '12px sans-serif';
   s.objects.list.forEach((o, i) => {
     const [u, v] = o.uv;
@@ -227,7 +229,11 @@ function drawOverlay(s) {
 // ---- drawing ----
 function draw(s) {
   const b = s.base, a = s.arm;
-  if (s.sa && s.sa.control) $('sa-mode').textContent = 'mode ' + s.sa.control;
+  if (s.sa && s.sa.control) {
+    $('sa-mode').textContent = 'mode ' + s.sa.control;
+    // The selector shows the SA's mode (a refused switch does not stay selected).
+    if (document.activeElement !== $('mode')) $('mode').value = s.sa.control;
+  }
   if (b) {
     const last = R.path[R.path.length - 1];
     if (!last || Math.hypot(last[0] - b.x, last[1] - b.y) > 0.02) { R.path.push([b.x, b.y]); if (R.path.length > 5000) R.path.shift(); }
