@@ -70,6 +70,27 @@ pub enum Cmd {
         /// temporary folder).
         #[arg(long)]
         two_sites: bool,
+        /// The operator's web console listens here (`supervisor web`).
+        #[arg(long, default_value = "127.0.0.1:8080")]
+        web: std::net::SocketAddr,
+        /// Start no web console.
+        #[arg(long)]
+        no_web: bool,
+        /// The web console's operators file (default: one operator with a one-time
+        /// password, printed at start).
+        #[arg(long)]
+        operators: Option<PathBuf>,
+    },
+    /// Keyboard teleoperation in this terminal (direct mode): arrows/WASD drive the base,
+    /// 1-6 pick a joint and +/- jog it, o/g gripper, space stops, x e-stop, q quits.
+    Teleop {
+        /// Fraction of the knowledge base's speed limits.
+        #[arg(long, default_value_t = 0.5)]
+        speed: f64,
+        /// How long one key press holds its command (ms): longer than the terminal's
+        /// auto-repeat delay.
+        #[arg(long, default_value_t = 600)]
+        hold_ms: u64,
     },
     /// Drive the base to a target (X m, Y m, θ degrees) and follow it until reached.
     Drive {
@@ -209,6 +230,9 @@ pub fn main_with_args(args: Vec<OsString>) -> Result<()> {
             duration,
             record,
             two_sites,
+            web,
+            no_web,
+            operators,
         } => sim(
             &cli.config,
             &kb,
@@ -218,6 +242,16 @@ pub fn main_with_args(args: Vec<OsString>) -> Result<()> {
             duration,
             record,
             two_sites,
+            (!no_web).then_some((web, operators)),
+        ),
+        Cmd::Teleop { speed, hold_ms } => supervisor::teleop::run(
+            &kb,
+            &robot,
+            supervisor::teleop::TeleopOptions {
+                speed,
+                hold: Duration::from_millis(hold_ms),
+            },
+            stop_flag()?,
         ),
         Cmd::Drive {
             x,
@@ -607,6 +641,7 @@ fn sim(
     duration: Option<f64>,
     record: Option<PathBuf>,
     two_sites: bool,
+    web: Option<(std::net::SocketAddr, Option<PathBuf>)>,
 ) -> Result<()> {
     let world = sim_plant::World::resolve(world_name)?;
     // The mission is checked against the knowledge base and the world before anything
@@ -713,6 +748,23 @@ fn sim(
     children.push(ChildProc::spawn_in("operative arm", &arm_args, onboard)?);
     children.push(ChildProc::spawn_in("piloting", &piloting_args, offboard)?);
     children.push(ChildProc::spawn_in("supervisor", &sa_args, offboard)?);
+    if let Some((addr, operators)) = &web {
+        // Its own process, off-board: a slow page never stalls the SA's loop.
+        let mut web_args = vec![
+            "supervisor".to_string(),
+            "web".into(),
+            "--listen".into(),
+            addr.to_string(),
+            "--world".into(),
+            world_name.into(),
+        ];
+        if let Some(f) = operators {
+            web_args.extend(["--operators".into(), f.display().to_string()]);
+        }
+        web_args.extend(common.iter().cloned());
+        children.push(ChildProc::spawn_in(WEB_CONSOLE, &web_args, offboard)?);
+        println!("the operator's web console: http://{addr}/");
+    }
 
     let mut c = Console::open(robot)?;
     if two_sites {
@@ -745,12 +797,20 @@ fn sim(
     }
     let mut last = Instant::now();
     while !over(&stop) {
-        for ch in &mut children {
-            if let Ok(Some(code)) = ch.child.try_wait() {
+        children.retain_mut(|ch| match ch.child.try_wait() {
+            // The web console is the operator's window, not part of the robot: without it
+            // (its port taken, say) the robot runs on, with the shell console.
+            Ok(Some(code)) if ch.name == WEB_CONSOLE => {
+                println!("the web console exited ({code}); the robot runs on without it");
+                false
+            }
+            Ok(Some(code)) => {
                 result = Err(anyhow::anyhow!("{} exited ({code})", ch.name));
                 stop.store(true, Ordering::Relaxed);
+                true
             }
-        }
+            _ => true,
+        });
         if last.elapsed() > Duration::from_secs(1) {
             print_status(&mut c);
             if let Some((_, sub)) = &link
@@ -771,6 +831,9 @@ fn sim(
     }
     result
 }
+
+/// The name of `robot sim`'s web console child.
+const WEB_CONSOLE: &str = "web console";
 
 /// One line for the off-board link's status.
 pub fn link_line(l: &rt_core::frames::LinkStatus) -> String {
