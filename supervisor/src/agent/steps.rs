@@ -70,15 +70,9 @@ impl Supervisor {
                         point[1],
                         point[2]
                     );
-                    let id = self.request(
-                        now,
-                        To::Plara,
-                        RequestKind::MoveGripperPoint,
-                        &point,
-                        request_option::ALLOW_BASE_MOVE,
-                        step_deadline,
-                    );
-                    self.set_phase(Phase::Request { to: To::Plara, id });
+                    // A base that stopped within its tolerances may still leave the point
+                    // just outside reach: PLARA may then place it again.
+                    self.move_gripper(now, point, request_option::ALLOW_BASE_MOVE, step_deadline);
                 } else {
                     self.step_failed(now, &r);
                 }
@@ -351,17 +345,23 @@ impl Supervisor {
                 point[1],
                 point[2]
             );
-            let id = self.request(
-                now,
-                To::Plara,
-                RequestKind::MoveGripperPoint,
-                &point,
-                0,
-                deadline,
-            );
-            self.set_phase(Phase::Request { to: To::Plara, id });
+            self.move_gripper(now, point, 0, deadline);
         }
         self.publish_progress(now, MissionState::Running);
+    }
+
+    /// The arm's part of a reach: PLARA's Move Gripper to `point` (R_A); its report ends
+    /// the step.
+    fn move_gripper(&mut self, now: u64, point: [f64; 3], options: u32, deadline: u64) {
+        let id = self.request(
+            now,
+            To::Plara,
+            RequestKind::MoveGripperPoint,
+            &point,
+            options,
+            deadline,
+        );
+        self.set_phase(Phase::Request { to: To::Plara, id });
     }
 
     /// A step's request ended without DONE: in traded mode an operator's command that
