@@ -29,8 +29,7 @@
 
 use rt_core::config::{ConfigError, KnowledgeBase, parse_toml};
 use rt_core::frames::{
-    ARM_JOINTS, Header, MISSION_MAX_STEPS, Mission, MissionStep, VISION_MAX_OBJECTS, agent,
-    step_flag,
+    ARM_JOINTS, Header, MISSION_MAX_STEPS, Mission, MissionStep, VISION_MAX_OBJECTS, step_flag,
 };
 use rt_core::odometry::{Pose2, wrap_angle};
 use rt_core::requests::{Detail, FrameRef, MissionAction};
@@ -644,12 +643,10 @@ pub fn steps_of(m: &Mission, now_ns: u64) -> Result<Vec<Step>, (usize, Detail)> 
     Ok(out)
 }
 
-/// The console's sender id for missions it sends.
-pub const SENDER: u32 = agent::CONSOLE;
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rt_core::frames::agent;
 
     fn parse(text: &str) -> Result<MissionFile, ConfigError> {
         MissionFile::parse(text, Path::new("test.toml"))
@@ -661,7 +658,7 @@ mod tests {
         for (name, _) in EMBEDDED_MISSIONS {
             let m = MissionFile::resolve(name).unwrap();
             m.check(&kb, None).unwrap();
-            let f = m.to_frame(7, 1_000, SENDER);
+            let f = m.to_frame(7, 1_000, agent::CONSOLE);
             assert_eq!(f.name(), m.name);
             assert_eq!(
                 steps_of(&f, 1_000).unwrap(),
@@ -720,7 +717,7 @@ mod tests {
     #[test]
     fn a_received_frame_is_checked_again() {
         let m = MissionFile::resolve("reach_object").unwrap();
-        let good = m.to_frame(3, 10, SENDER);
+        let good = m.to_frame(3, 10, agent::CONSOLE);
         let mut f = good;
         f.steps[1].action = 99;
         assert_eq!(steps_of(&f, 10), Err((1, Detail::UnknownKind)));

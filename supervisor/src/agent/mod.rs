@@ -78,8 +78,8 @@ enum To {
 enum Phase {
     /// The step starts at the next pass.
     Start,
-    /// A feasibility check (CHECK_ONLY to PLARA) of `point` (R_A); `then_run` when the
-    /// step runs after it (reach), false during the acceptance checks.
+    /// A feasibility check (CHECK_ONLY to PLARA) of `point` (R_A): of the running step, or,
+    /// while `Run::checking` is not done, of a target at acceptance.
     Check { id: u64, point: [f64; 3] },
     /// A request runs; its report ends this phase.
     Request { to: To, id: u64 },
