@@ -164,6 +164,8 @@ pub struct SiteConfig {
     pub domain: Option<String>,
     /// `safety.command_max_age` of the robot's knowledge base (s).
     pub command_max_age: f64,
+    /// `[services]` of the robot's knowledge base: the capacities it opens services with.
+    pub service_limits: rt_core::config::ServiceLimits,
     /// Zenoh mode.
     pub mode: ZenohMode,
     /// Endpoints to listen on (`tls/127.0.0.1:7447`).
@@ -607,6 +609,7 @@ impl SiteConfig {
             side: raw.site.side,
             domain: raw.site.domain.clone(),
             command_max_age: kb.safety.command_max_age,
+            service_limits: kb.services,
             mode: z.mode,
             listen: z.listen.clone(),
             connect: z.connect.clone(),

@@ -614,6 +614,7 @@ fn set_fifo(prio: u8) {
 /// Loads the site file, runs the gateway until Ctrl-C or SIGTERM.
 pub fn run_file(path: &std::path::Path) -> Result<()> {
     let cfg = SiteConfig::load(path)?;
+    rt_core::services::use_limits(cfg.service_limits)?;
     let stop = Arc::new(AtomicBool::new(false));
     let s = stop.clone();
     ctrlc::set_handler(move || s.store(true, Ordering::SeqCst))

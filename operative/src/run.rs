@@ -193,6 +193,7 @@ fn check_robot_id(id: &str) -> bool {
 /// (`can.max_load`): everything that can refuse a start, before anything is opened.
 pub fn plan(options: Options) -> Result<Plan, RunError> {
     let mut kb = KnowledgeBase::load_or_embedded(options.config.as_deref())?;
+    rt_core::services::use_limits(kb.services)?;
     if let Some(id) = &options.robot {
         if !check_robot_id(id) {
             return Err(RunError::Override {

@@ -13,7 +13,7 @@ use clap::{Parser, Subcommand};
 use rt_core::config::KnowledgeBase;
 use rt_core::frames::{Report, Request, request_option};
 use rt_core::odometry::Pose2;
-use rt_core::requests::{ArmCmdKind, BaseCmdKind, FrameRef, Outcome, RequestKind};
+use rt_core::requests::{ArmCmdKind, FrameRef, Outcome, RequestKind};
 use std::ffi::OsString;
 use std::os::unix::process::CommandExt;
 use std::path::PathBuf;
@@ -21,7 +21,7 @@ use std::process::{Child, Command};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
-use supervisor::console::{self, Console, Followed, Piloting};
+use supervisor::console::{self, Console, Followed, Piloting, StopKind};
 
 /// The `robot` command line.
 #[derive(Parser, Debug)]
@@ -218,9 +218,15 @@ pub fn main_with_args(args: Vec<OsString>) -> Result<()> {
             _ => {}
         }
     }
+    let start_ns = rt_core::cycle::now_ns();
     let cli = Cli::parse_from(args);
+    // A stop tool's first act: a busy CPU must not delay the stop.
+    let fifo =
+        matches!(cli.command, Cmd::Estop | Cmd::Stop).then(|| raise_to_fifo(STOP_TOOL_PRIORITY));
     let kb = KnowledgeBase::load_or_embedded(cli.config.as_deref())?;
+    rt_core::services::use_limits(kb.services)?;
     let robot = cli.robot.clone().unwrap_or_else(|| kb.robot_id.clone());
+    let fifo = fifo.map(|r| r.and_then(|p| below_the_loops(&kb, p)));
     rt_core::services::quiet_iceoryx2();
     match cli.command {
         Cmd::Sim {
@@ -353,11 +359,11 @@ pub fn main_with_args(args: Vec<OsString>) -> Result<()> {
             c.wait_for_state(false, Duration::from_secs(5))?;
             c.send_arm(kind)
         }
-        Cmd::Stop => both(&robot, BaseCmdKind::Stop.code(), ArmCmdKind::Stop.code()),
-        Cmd::Estop => both(&robot, BaseCmdKind::Estop.code(), ArmCmdKind::Estop.code()),
-        Cmd::Reset => both(&robot, BaseCmdKind::Reset.code(), ArmCmdKind::Reset.code()),
+        Cmd::Stop => stop_tool(&robot, StopKind::Stop, start_ns, fifo),
+        Cmd::Estop => stop_tool(&robot, StopKind::Estop, start_ns, fifo),
+        Cmd::Reset => stop_tool(&robot, StopKind::Reset, start_ns, None),
         Cmd::Status { once } => {
-            let mut c = Console::open(&robot)?;
+            let mut c = Console::watch(&robot)?;
             let stop = stop_flag()?;
             loop {
                 std::thread::sleep(Duration::from_millis(if once { 300 } else { 1000 }));
@@ -531,17 +537,93 @@ fn report(out: Followed, what: &str) -> Result<()> {
     }
 }
 
-fn both(robot: &str, base: u32, arm: u32) -> Result<()> {
-    let mut c = Console::open(robot)?;
-    // Give the new publisher a moment to connect to the layers' subscribers.
-    let _ = c.wait_for_state(true, Duration::from_secs(2));
-    let _ = c.wait_for_state(false, Duration::from_secs(2));
-    for _ in 0..3 {
-        c.send_base(base)?;
-        c.send_arm(arm)?;
-        std::thread::sleep(Duration::from_millis(20));
+/// The SCHED_FIFO priority `robot estop` and `robot stop` raise themselves to as their first
+/// act (when the OS allows it), so that a CPU hog at normal priority cannot delay the stop:
+/// above every agent at normal priority, below the operative loops (one below the slower
+/// loop when the knowledge base sets the loops lower).
+pub const STOP_TOOL_PRIORITY: i32 = 75;
+
+/// A stop tool gives up when a layer has not shown the command taken after this.
+pub const STOP_TIMEOUT: Duration = Duration::from_secs(2);
+
+/// Switches this process to SCHED_FIFO at `priority`; the priority, or why not.
+fn raise_to_fifo(priority: i32) -> Result<i32, String> {
+    let p = libc::sched_param {
+        sched_priority: priority,
+    };
+    // SAFETY: sched_setscheduler on the calling thread (pid 0) with a valid sched_param.
+    if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &p) } == 0 {
+        Ok(priority)
+    } else {
+        Err(std::io::Error::last_os_error().to_string())
     }
-    Ok(())
+}
+
+/// Lowers the stop tool under the slower operative loop if the knowledge base puts the
+/// loops at or below [`STOP_TOOL_PRIORITY`].
+fn below_the_loops(kb: &KnowledgeBase, p: i32) -> Result<i32, String> {
+    let loops = [kb.agents.olmra.priority, kb.agents.olara.priority];
+    match loops.iter().flatten().map(|&l| i32::from(l)).min() {
+        Some(l) if l <= p && l > 1 => raise_to_fifo(l - 1),
+        _ => Ok(p),
+    }
+}
+
+/// `robot estop|stop|reset`: sends the command to both layers until each one's state shows
+/// it, and says how long that took from the tool's start; an error when a layer does not
+/// show it within [`STOP_TIMEOUT`].
+fn stop_tool(
+    robot: &str,
+    kind: StopKind,
+    start_ns: u64,
+    fifo: Option<Result<i32, String>>,
+) -> Result<()> {
+    if let Some(Err(why)) = &fifo {
+        eprintln!(
+            "warning: SCHED_FIFO {STOP_TOOL_PRIORITY} refused ({why}): this stop runs at normal priority and a busy CPU can delay it"
+        );
+    }
+    if std::env::var_os("ROBUTER_STOP_TRACE").is_some() {
+        eprintln!(
+            "stop tool: main reached, knowledge base loaded after {:.1} ms",
+            (rt_core::cycle::now_ns() - start_ns) as f64 / 1e6
+        );
+    }
+    let mut c = console::StopSender::open(robot)?;
+    let seen = c.send_until_seen(kind, start_ns, STOP_TIMEOUT)?;
+    let what = match kind {
+        StopKind::Estop => "emergency stop latched",
+        StopKind::Stop => "stopped",
+        StopKind::Reset => "emergency stop released",
+    };
+    let ms = |n: Option<u64>| {
+        n.map_or("not seen".to_owned(), |n| {
+            format!("{:.1} ms", n as f64 / 1e6)
+        })
+    };
+    let how = match &fifo {
+        Some(Ok(p)) => format!("SCHED_FIFO {p}"),
+        Some(Err(_)) => "normal priority".to_owned(),
+        None => "normal priority".to_owned(),
+    };
+    println!(
+        "{what}: base {}, arm {} after the command started (ports open and first send after {:.1} ms; {how})",
+        ms(seen.base_ns),
+        ms(seen.arm_ns),
+        seen.first_send_ns as f64 / 1e6
+    );
+    match (seen.base_ns, seen.arm_ns) {
+        (Some(_), Some(_)) => Ok(()),
+        (b, a) => bail!(
+            "{} did not show the command within {:.0} s: is the robot `{robot}` running (`robot sim`, or `operative base` and `operative arm`)?",
+            match (b, a) {
+                (None, None) => "neither OLMRA nor OLARA",
+                (None, _) => "OLMRA",
+                _ => "OLARA",
+            },
+            STOP_TIMEOUT.as_secs_f64()
+        ),
+    }
 }
 
 fn stop_flag() -> Result<Arc<AtomicBool>> {
@@ -766,7 +848,7 @@ fn sim(
         println!("the operator's web console: http://{addr}/");
     }
 
-    let mut c = Console::open(robot)?;
+    let mut c = Console::watch(robot)?;
     if two_sites {
         let node = rt_core::services::node(&format!("robot-link-{}", std::process::id()))?;
         let sub =

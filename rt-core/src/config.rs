@@ -312,6 +312,43 @@ pub struct CameraConfig {
     pub right_q: [f64; ARM_JOINTS],
 }
 
+/// The agents that may publish on a command or request service (SA, PLMRA, PLARA), plus
+/// one gateway per site: the fixed part of [`ServiceLimits::command_publishers`].
+pub const COMMANDING_PROCESSES: usize = 4;
+
+/// The processes of one site that subscribe without being a console or a tool: the six
+/// agents of `[agents]` and the gateway (the fixed part of [`ServiceLimits::subscribers`]).
+pub const SUBSCRIBING_PROCESSES: usize = 7;
+
+/// The fixed capacities of the iceoryx2 services, from `[services]`: a promise about every
+/// process that will ever open them. Every process opens each service with these values
+/// (`rt_core::services::use_limits`), so a console or a shell tool never finds the
+/// e-stop's service full.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ServiceLimits {
+    /// Publishers of each command and request service (base/command, arm/command,
+    /// plmra/request, plara/request, sa/mission, sa/command): [`COMMANDING_PROCESSES`] +
+    /// `consoles` + `shell_tools` + `spare`.
+    pub command_publishers: usize,
+    /// Subscribers of each service but the large-frame ones and the CAN bus:
+    /// [`SUBSCRIBING_PROCESSES`] + `consoles` + `shell_tools` + `spare`.
+    pub subscribers: usize,
+}
+
+impl ServiceLimits {
+    /// The capacities for `consoles` consoles, `shell_tools` one-shot tools and `spare`.
+    pub const fn new(consoles: usize, shell_tools: usize, spare: usize) -> Self {
+        let open = consoles + shell_tools + spare;
+        Self {
+            command_publishers: COMMANDING_PROCESSES + open,
+            subscribers: SUBSCRIBING_PROCESSES + open,
+        }
+    }
+}
+
+/// The shipped file's `[services]` (and what a file without the section gets).
+pub const DEFAULT_SERVICE_LIMITS: ServiceLimits = ServiceLimits::new(4, 4, 4);
+
 /// The whole knowledge base of one robot, in SI units.
 #[derive(Debug, Clone, PartialEq)]
 pub struct KnowledgeBase {
@@ -339,6 +376,8 @@ pub struct KnowledgeBase {
     pub navigation: NavigationParams,
     /// The eye-in-hand camera and the capture positions.
     pub camera: CameraConfig,
+    /// The fixed capacities of the services.
+    pub services: ServiceLimits,
 }
 
 impl KnowledgeBase {
@@ -480,6 +519,31 @@ mod raw {
         safety: Safety,
         navigation: Navigation,
         camera: Camera,
+        services: Option<Services>,
+    }
+
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Services {
+        consoles: usize,
+        shell_tools: usize,
+        spare: usize,
+    }
+
+    fn services(v: &mut Validator<'_>, s: Option<Services>) -> super::ServiceLimits {
+        let Some(s) = s else {
+            return super::DEFAULT_SERVICE_LIMITS;
+        };
+        for (key, n, lo) in [
+            ("services.consoles", s.consoles, 1),
+            ("services.shell_tools", s.shell_tools, 1),
+            ("services.spare", s.spare, 0),
+        ] {
+            if !(lo..=64).contains(&n) {
+                v.fail(key, format!("{n} is not in {lo}..=64"));
+            }
+        }
+        super::ServiceLimits::new(s.consoles, s.shell_tools, s.spare)
     }
 
     #[derive(Deserialize)]
@@ -1134,6 +1198,7 @@ mod raw {
             }
 
             let camera = camera(v, self.camera, &arm);
+            let services = services(v, self.services);
 
             KnowledgeBase {
                 source: v.file.to_owned(),
@@ -1148,6 +1213,7 @@ mod raw {
                 safety,
                 navigation,
                 camera,
+                services,
             }
         }
     }

@@ -3,7 +3,14 @@
 //! Names follow `robuter/<robot>/<part>/<topic>`; the robot id (from the knowledge base)
 //! keeps several robots, and parallel tests, apart. Each topic fixes its frame type and its
 //! queue settings, so every process opens the service with the same parameters.
+//!
+//! Port capacities are a promise about every process that will ever open a service
+//! ([`Ports`]): the command and request services allow as many publishers as the knowledge
+//! base's `[services]` says command sources may exist at once, and the others as many
+//! subscribers; a process sets them from its knowledge base with [`use_limits`] before it
+//! opens anything (the compiled-in knowledge base's values otherwise).
 
+use crate::config::{KnowledgeBase, ServiceLimits};
 use crate::frames::{
     AgentStatus, ArmCommand, ArmState, BaseCommand, BaseState, LaserScan, LinkStatus, PlantTruth,
     Report, Request, SimCanFrame, SonarRing, TestImage,
@@ -42,6 +49,61 @@ fn err(what: &'static str, service: &str, reason: impl Debug) -> ServiceError {
     }
 }
 
+/// A [`ServiceError`] with our own explanation.
+fn err_text(what: &'static str, service: &str, reason: String) -> ServiceError {
+    ServiceError {
+        what,
+        service: service.to_owned(),
+        reason,
+    }
+}
+
+/// How many ports of one kind a service allows at once.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Ports {
+    /// A number fixed by the topic (large frames, the CAN bus, state with one producer).
+    Fixed(usize),
+    /// Every command source at once: [`ServiceLimits::command_publishers`].
+    CommandSources,
+    /// Every reader at once: [`ServiceLimits::subscribers`].
+    Readers,
+}
+
+impl Ports {
+    /// The number under `limits`.
+    pub fn count(self, limits: &ServiceLimits) -> usize {
+        match self {
+            Self::Fixed(n) => n,
+            Self::CommandSources => limits.command_publishers,
+            Self::Readers => limits.subscribers,
+        }
+    }
+}
+
+static LIMITS: std::sync::OnceLock<ServiceLimits> = std::sync::OnceLock::new();
+
+/// Sets this process's service capacities from its knowledge base, before the first port
+/// opens. A second call with other values fails (a process must not open services with
+/// two different capacities).
+pub fn use_limits(limits: ServiceLimits) -> Result<(), ServiceError> {
+    let set = *LIMITS.get_or_init(|| limits);
+    if set == limits {
+        Ok(())
+    } else {
+        Err(err_text(
+            "service limits",
+            "[services]",
+            format!("already {set:?} in this process, not {limits:?}"),
+        ))
+    }
+}
+
+/// This process's service capacities: [`use_limits`]'s, else the compiled-in knowledge
+/// base's.
+pub fn limits() -> ServiceLimits {
+    *LIMITS.get_or_init(|| KnowledgeBase::embedded().services)
+}
+
 /// A pub-sub topic: its path under the robot, frame type and queue settings.
 pub trait Topic {
     /// The frame carried.
@@ -52,20 +114,22 @@ pub trait Topic {
     const HISTORY: usize = 1;
     /// Samples a subscriber buffers before the oldest is overwritten.
     const BUFFER: usize = 4;
-    /// Publishers allowed at once.
-    const PUBLISHERS: usize = 4;
+    /// Publishers allowed at once (state: its layer, a gateway, a test or a replay).
+    const PUBLISHERS: Ports = Ports::Fixed(4);
     /// Subscribers allowed at once.
-    const SUBSCRIBERS: usize = 16;
+    const SUBSCRIBERS: Ports = Ports::Readers;
 }
 
 macro_rules! topic {
-    ($(#[$doc:meta])* $name:ident, $frame:ty, $path:literal $(, $k:ident = $v:expr)*) => {
+    ($(#[$doc:meta])* $name:ident, $frame:ty, $path:literal
+     $(, $k:ident = $v:expr)* $(; $pk:ident = $pv:expr)*) => {
         $(#[$doc])*
         pub struct $name;
         impl Topic for $name {
             type Frame = $frame;
             const PATH: &'static str = $path;
             $(const $k: usize = $v;)*
+            $(const $pk: Ports = $pv;)*
         }
     };
 }
@@ -73,11 +137,11 @@ macro_rules! topic {
 topic!(/// OLMRA → all: base state, every cycle.
     BaseStateTopic, BaseState, "base/state");
 topic!(/// Piloting, console → OLMRA: base commands (newest wins).
-    BaseCommandTopic, BaseCommand, "base/command", HISTORY = 0, BUFFER = 8);
+    BaseCommandTopic, BaseCommand, "base/command", HISTORY = 0, BUFFER = 8; PUBLISHERS = Ports::CommandSources);
 topic!(/// OLARA → all: arm state, every cycle.
     ArmStateTopic, ArmState, "arm/state");
 topic!(/// Piloting, console → OLARA: arm commands (newest wins).
-    ArmCommandTopic, ArmCommand, "arm/command", HISTORY = 0, BUFFER = 8);
+    ArmCommandTopic, ArmCommand, "arm/command", HISTORY = 0, BUFFER = 8; PUBLISHERS = Ports::CommandSources);
 topic!(/// Laser (sim plant or LMS driver) → OLMRA and piloting: front laser scans.
     LaserTopic, LaserScan, "base/laser");
 topic!(/// OLMRA → piloting: sonar ring decoded from CAN.
@@ -91,11 +155,11 @@ topic!(/// OLMRA → piloting: the report that ends each base target (by `reques
 topic!(/// OLARA → piloting: the report that ends each arm target (by `request_id`).
     ArmReportTopic, Report, "arm/report", HISTORY = 0, BUFFER = 16);
 topic!(/// SA, console → PLARA: Move Gripper, joints, gripper requests.
-    PlaraRequestTopic, Request, "plara/request", HISTORY = 0, BUFFER = 16);
+    PlaraRequestTopic, Request, "plara/request", HISTORY = 0, BUFFER = 16; PUBLISHERS = Ports::CommandSources);
 topic!(/// PLARA → requesters: one report per request (by `request_id`).
     PlaraReportTopic, Report, "plara/report", HISTORY = 0, BUFFER = 16);
 topic!(/// PLARA, SA, console → PLMRA: base placement and base moves.
-    PlmraRequestTopic, Request, "plmra/request", HISTORY = 0, BUFFER = 16);
+    PlmraRequestTopic, Request, "plmra/request", HISTORY = 0, BUFFER = 16; PUBLISHERS = Ports::CommandSources);
 topic!(/// PLMRA → requesters: one report per request (by `request_id`).
     PlmraReportTopic, Report, "plmra/report", HISTORY = 0, BUFFER = 16);
 topic!(/// PLARA → all: health, about 1 Hz (its presence tells requesters it runs).
@@ -108,25 +172,25 @@ topic!(/// Gateway → its own site: the off-board link's state, clock offset, d
     LinkStatusTopic, LinkStatus, "link/status");
 topic!(/// Tests and benches: camera-sized frames (the camera service is issue 11). A small
     /// queue and few ports: each sample is 300 KB of shared memory.
-    TestImageTopic, TestImage, "test/image", HISTORY = 0, BUFFER = 2, PUBLISHERS = 2, SUBSCRIBERS = 4);
+    TestImageTopic, TestImage, "test/image", HISTORY = 0, BUFFER = 2; PUBLISHERS = Ports::Fixed(2); SUBSCRIBERS = Ports::Fixed(4));
 topic!(/// The simulated CAN bus `can0`: every node publishes and subscribes (a broadcast bus).
-    SimCanTopic, SimCanFrame, "can/can0", HISTORY = 0, BUFFER = 512, PUBLISHERS = 8, SUBSCRIBERS = 8);
+    SimCanTopic, SimCanFrame, "can/can0", HISTORY = 0, BUFFER = 512; PUBLISHERS = Ports::Fixed(8); SUBSCRIBERS = Ports::Fixed(8));
 
 topic!(/// Camera (sim plant or acquisition card) → PLARA, console: eye-in-hand images, the
     /// newest wins. 307 kB samples: few publishers, subscribers and buffered samples.
-    CameraTopic, CameraFrame, "camera/image", HISTORY = 1, BUFFER = 2, PUBLISHERS = 2, SUBSCRIBERS = 4);
+    CameraTopic, CameraFrame, "camera/image", HISTORY = 1, BUFFER = 2; PUBLISHERS = Ports::Fixed(2); SUBSCRIBERS = Ports::Fixed(4));
 
 topic!(/// PLARA → requesters: the objects of each LOCATE request (by `request_id`).
     LocatedObjectsTopic, LocatedObjects, "plara/objects", HISTORY = 1, BUFFER = 8);
 
 topic!(/// Console → SA: missions (one final progress per mission id).
-    MissionTopic, Mission, "sa/mission", HISTORY = 0, BUFFER = 4);
+    MissionTopic, Mission, "sa/mission", HISTORY = 0, BUFFER = 4; PUBLISHERS = Ports::CommandSources);
 
 topic!(/// SA → consoles: mission progress and the SA's control mode (the newest wins).
     MissionProgressTopic, MissionProgress, "sa/progress", HISTORY = 1, BUFFER = 16);
 
 topic!(/// Console → SA: mode switches, take-over and hand-back, abort.
-    SaCommandTopic, SaCommand, "sa/command", HISTORY = 0, BUFFER = 8);
+    SaCommandTopic, SaCommand, "sa/command", HISTORY = 0, BUFFER = 8; PUBLISHERS = Ports::CommandSources);
 
 topic!(/// SA → all: its health, about 5 Hz (its presence tells consoles it runs).
     SaStatusTopic, AgentStatus, "sa/status");
@@ -213,8 +277,8 @@ fn open_service<T: Topic>(
         .publish_subscribe::<T::Frame>()
         .history_size(T::HISTORY)
         .subscriber_max_buffer_size(T::BUFFER.max(T::HISTORY))
-        .max_publishers(T::PUBLISHERS)
-        .max_subscribers(T::SUBSCRIBERS)
+        .max_publishers(T::PUBLISHERS.count(&limits()))
+        .max_subscribers(T::SUBSCRIBERS.count(&limits()))
         .open_or_create()
         .map_err(|e| err("service", &name, e))
 }
@@ -222,17 +286,31 @@ fn open_service<T: Topic>(
 /// Opens (or creates) the topic's service and a publisher on it.
 pub fn publisher<T: Topic>(node: &Node<Ipc>, robot: &str) -> Result<Pub<T::Frame>, ServiceError> {
     let svc = open_service::<T>(node, robot)?;
-    svc.publisher_builder()
-        .create()
-        .map_err(|e| err("publisher", &service_name::<T>(robot), e))
+    svc.publisher_builder().create().map_err(|e| {
+        let name = service_name::<T>(robot);
+        let n = svc.static_config().max_publishers();
+        err_text(
+            "publisher",
+            &name,
+            format!("{e:?} (the service allows {n} publishers at once: knowledge base [services])"),
+        )
+    })
 }
 
 /// Opens (or creates) the topic's service and a subscriber on it.
 pub fn subscriber<T: Topic>(node: &Node<Ipc>, robot: &str) -> Result<Sub<T::Frame>, ServiceError> {
     let svc = open_service::<T>(node, robot)?;
-    svc.subscriber_builder()
-        .create()
-        .map_err(|e| err("subscriber", &service_name::<T>(robot), e))
+    svc.subscriber_builder().create().map_err(|e| {
+        let name = service_name::<T>(robot);
+        let n = svc.static_config().max_subscribers();
+        err_text(
+            "subscriber",
+            &name,
+            format!(
+                "{e:?} (the service allows {n} subscribers at once: knowledge base [services])"
+            ),
+        )
+    })
 }
 
 /// Publishes one frame by copying it into a loaned sample; failures are returned, not logged.

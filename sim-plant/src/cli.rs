@@ -81,6 +81,7 @@ enum Command {
 /// and checks the world's start pose against the base.
 pub fn load(config: Option<&PathBuf>, world: &str) -> Result<(KnowledgeBase, World)> {
     let kb = KnowledgeBase::load_or_embedded(config.map(PathBuf::as_path))?;
+    rt_core::services::use_limits(kb.services)?;
     let world = World::resolve(world)?;
     world.check_start(&kb.base)?;
     Ok((kb, world))

@@ -185,6 +185,7 @@ pub fn main_with_args(args: Vec<OsString>) -> Result<()> {
         .try_init();
     rt_core::services::quiet_iceoryx2();
     let mut kb = KnowledgeBase::load_or_embedded(cli.config.as_deref())?;
+    rt_core::services::use_limits(kb.services)?;
     if let Some(r) = &cli.robot {
         kb.robot_id = r.clone();
     }

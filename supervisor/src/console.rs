@@ -51,18 +51,28 @@ pub enum Piloting {
     Plmra,
 }
 
-/// The request and report ports towards one piloting agent.
+/// The report and status ports of one piloting agent.
 struct PilotingPorts {
-    request: Pub<Request>,
     report: Sub<Report>,
     status: Sub<AgentStatus>,
 }
 
+/// The ports a commanding console publishes on (one slot of each command and request
+/// service's `[services]` capacity); a watching console has none.
+struct CommandPorts {
+    base: Pub<BaseCommand>,
+    arm: Pub<ArmCommand>,
+    plara: Pub<Request>,
+    plmra: Pub<Request>,
+}
+
+/// What a watching console says when asked to command.
+const WATCHING: &str = "this console was opened to watch (Console::watch): it sends no commands";
+
 /// Ports of the console on one robot's services.
 pub struct Console {
     _node: iceoryx2::node::Node<Ipc>,
-    base_cmd: Pub<BaseCommand>,
-    arm_cmd: Pub<ArmCommand>,
+    commands: Option<CommandPorts>,
     base_state: Sub<BaseState>,
     arm_state: Sub<ArmState>,
     base_status: Sub<AgentStatus>,
@@ -88,12 +98,31 @@ pub struct Console {
 }
 
 impl Console {
-    /// Opens the console's ports on `robot`'s services.
+    /// Opens the console's ports on `robot`'s services, commands included.
     pub fn open(robot: &str) -> Result<Self> {
+        Self::open_as(robot, true)
+    }
+
+    /// Opens a console that only watches: it takes no publisher slot of any command or
+    /// request service (`robot status`, the launcher's status lines).
+    pub fn watch(robot: &str) -> Result<Self> {
+        Self::open_as(robot, false)
+    }
+
+    fn open_as(robot: &str, commanding: bool) -> Result<Self> {
         let node = services::node(&format!("console-{}", std::process::id()))?;
+        let commands = if commanding {
+            Some(CommandPorts {
+                base: services::publisher::<BaseCommandTopic>(&node, robot)?,
+                arm: services::publisher::<ArmCommandTopic>(&node, robot)?,
+                plara: services::publisher::<PlaraRequestTopic>(&node, robot)?,
+                plmra: services::publisher::<PlmraRequestTopic>(&node, robot)?,
+            })
+        } else {
+            None
+        };
         Ok(Self {
-            base_cmd: services::publisher::<BaseCommandTopic>(&node, robot)?,
-            arm_cmd: services::publisher::<ArmCommandTopic>(&node, robot)?,
+            commands,
             base_state: services::subscriber::<BaseStateTopic>(&node, robot)?,
             arm_state: services::subscriber::<ArmStateTopic>(&node, robot)?,
             base_status: services::subscriber::<BaseStatusTopic>(&node, robot)?,
@@ -102,12 +131,10 @@ impl Console {
             base_report: services::subscriber::<BaseReportTopic>(&node, robot)?,
             arm_report: services::subscriber::<ArmReportTopic>(&node, robot)?,
             plara: PilotingPorts {
-                request: services::publisher::<PlaraRequestTopic>(&node, robot)?,
                 report: services::subscriber::<PlaraReportTopic>(&node, robot)?,
                 status: services::subscriber::<PlaraStatusTopic>(&node, robot)?,
             },
             plmra: PilotingPorts {
-                request: services::publisher::<PlmraRequestTopic>(&node, robot)?,
                 report: services::subscriber::<PlmraReportTopic>(&node, robot)?,
                 status: services::subscriber::<PlmraStatusTopic>(&node, robot)?,
             },
@@ -141,6 +168,10 @@ impl Console {
         }
     }
 
+    fn cmd(&self) -> Result<&CommandPorts> {
+        self.commands.as_ref().context(WATCHING)
+    }
+
     fn header(&mut self) -> Header {
         self.seq += 1;
         Header::new(agent::CONSOLE, self.seq, now_ns())
@@ -158,7 +189,7 @@ impl Console {
             kind,
             ..Default::default()
         };
-        services::publish(&self.base_cmd, cmd).context("publishing a base command")
+        services::publish(&self.cmd()?.base, cmd).context("publishing a base command")
     }
 
     /// Sends one arm command of `kind` (other fields zero).
@@ -168,7 +199,7 @@ impl Console {
             kind,
             ..Default::default()
         };
-        services::publish(&self.arm_cmd, cmd).context("publishing an arm command")
+        services::publish(&self.cmd()?.arm, cmd).context("publishing an arm command")
     }
 
     /// Sends a base velocity command (direct mode).
@@ -180,7 +211,7 @@ impl Console {
             omega,
             ..Default::default()
         };
-        services::publish(&self.base_cmd, cmd).context("publishing a base command")
+        services::publish(&self.cmd()?.base, cmd).context("publishing a base command")
     }
 
     /// Sends a body velocity in shared mode: OLMRA's obstacle avoidance slows and steers
@@ -193,7 +224,7 @@ impl Console {
             omega,
             ..Default::default()
         };
-        services::publish(&self.base_cmd, cmd).context("publishing a base command")
+        services::publish(&self.cmd()?.base, cmd).context("publishing a base command")
     }
 
     /// Sends joint velocities (direct mode).
@@ -204,7 +235,7 @@ impl Console {
             qd,
             ..Default::default()
         };
-        services::publish(&self.arm_cmd, cmd).context("publishing an arm command")
+        services::publish(&self.cmd()?.arm, cmd).context("publishing an arm command")
     }
 
     /// A joint target (rad) at velocities `v_max` (0 = configured) with a fresh request id
@@ -229,7 +260,9 @@ impl Console {
     /// Sends a held arm target when it is due (first send, then every [`RENEW_PERIOD`]).
     pub fn renew_arm(&mut self, lease: &mut Lease<ArmCommand>) {
         let mut seq = self.seq;
-        lease.renew(now_ns(), agent::CONSOLE, &mut seq, &self.arm_cmd);
+        if let Some(c) = &self.commands {
+            lease.renew(now_ns(), agent::CONSOLE, &mut seq, &c.arm);
+        }
         self.seq = seq;
     }
 
@@ -248,7 +281,9 @@ impl Console {
     /// Sends a held base target when it is due.
     pub fn renew_base(&mut self, lease: &mut Lease<BaseCommand>) {
         let mut seq = self.seq;
-        lease.renew(now_ns(), agent::CONSOLE, &mut seq, &self.base_cmd);
+        if let Some(c) = &self.commands {
+            lease.renew(now_ns(), agent::CONSOLE, &mut seq, &c.base);
+        }
         self.seq = seq;
     }
 
@@ -315,7 +350,7 @@ impl Console {
                 deadline_ns,
                 ..Default::default()
             },
-            |c| &c.base_cmd,
+            |c| c.cmd().map(|p| &p.base),
             progress,
         )
     }
@@ -341,7 +376,7 @@ impl Console {
                 deadline_ns,
                 ..Default::default()
             },
-            |c| &c.arm_cmd,
+            |c| c.cmd().map(|p| &p.arm),
             progress,
         )
     }
@@ -389,7 +424,7 @@ impl Console {
             self.poll();
             if last_send.is_none_or(|t| t.elapsed() >= Duration::from_millis(200)) {
                 req.header = self.header();
-                services::publish(&self.piloting(to).request, req)
+                services::publish(self.request_port(to)?, req)
                     .with_context(|| format!("publishing a request to {name}"))?;
                 last_send = Some(Instant::now());
             }
@@ -424,12 +459,20 @@ impl Console {
     /// once.
     pub fn send_request(&mut self, to: Piloting, req: &mut Request) -> Result<()> {
         req.header = self.header();
-        services::publish(&self.piloting(to).request, *req).context("publishing a request")
+        services::publish(self.request_port(to)?, *req).context("publishing a request")
     }
 
     /// The report of the console's request `id` from a piloting agent, if it came.
     pub fn piloting_report(&mut self, to: Piloting, id: u64) -> Option<Report> {
         report_from(&self.piloting(to).report, agent::CONSOLE, id)
+    }
+
+    fn request_port(&self, to: Piloting) -> Result<&Pub<Request>> {
+        let c = self.cmd()?;
+        Ok(match to {
+            Piloting::Plara => &c.plara,
+            Piloting::Plmra => &c.plmra,
+        })
     }
 
     fn piloting(&self, to: Piloting) -> &PilotingPorts {
@@ -449,7 +492,7 @@ impl Console {
         state: impl Fn(&Self) -> Option<S>,
         reports: impl Fn(&Self) -> &Sub<Report>,
         command: impl FnOnce(u64, u64) -> C,
-        publisher: impl Fn(&Self) -> &Pub<C>,
+        publisher: impl Fn(&Self) -> Result<&Pub<C>>,
         mut progress: impl FnMut(&S),
     ) -> Result<Followed>
     where
@@ -475,7 +518,7 @@ impl Console {
                 });
             }
             let mut seq = self.seq;
-            lease.renew(now_ns(), agent::CONSOLE, &mut seq, publisher(self));
+            lease.renew(now_ns(), agent::CONSOLE, &mut seq, publisher(self)?);
             self.seq = seq;
             if last_print.elapsed() > Duration::from_millis(500) {
                 progress(&st);
@@ -485,6 +528,140 @@ impl Console {
                 return Ok(Followed::Timeout);
             }
             std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+}
+
+/// What `robot estop|stop|reset` asks of both operative layers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StopKind {
+    /// ESTOP: latched until RESET.
+    Estop,
+    /// STOP (not latched).
+    Stop,
+    /// RESET: releases a latched emergency stop.
+    Reset,
+}
+
+impl StopKind {
+    fn codes(self) -> (u32, u32) {
+        match self {
+            Self::Estop => (BaseCmdKind::Estop.code(), ArmCmdKind::Estop.code()),
+            Self::Stop => (BaseCmdKind::Stop.code(), ArmCmdKind::Stop.code()),
+            Self::Reset => (BaseCmdKind::Reset.code(), ArmCmdKind::Reset.code()),
+        }
+    }
+
+    /// Whether a layer's state (`mode`, `flags`) shows the command taken.
+    pub fn seen_in(self, mode: u32, flags: u32) -> bool {
+        let latched = flags & status::ESTOP_LATCHED != 0;
+        match self {
+            Self::Estop => latched,
+            Self::Reset => !latched,
+            Self::Stop => latched || mode == Mode::Stopped.code() || mode == Mode::Estop.code(),
+        }
+    }
+}
+
+/// The command is sent again this often until both layers show it.
+pub const STOP_RESEND: Duration = Duration::from_millis(2);
+
+/// When each layer showed a stop command taken: ns from the caller's start to the
+/// stamp of the first state frame that shows it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct StopSeen {
+    /// OLMRA.
+    pub base_ns: Option<u64>,
+    /// OLARA.
+    pub arm_ns: Option<u64>,
+    /// The first send (ports open, from the caller's start).
+    pub first_send_ns: u64,
+}
+
+/// The few ports `robot estop|stop|reset` needs (two command publishers, two state
+/// subscribers), opened fast: the stop tool's whole start-up.
+pub struct StopSender {
+    _node: iceoryx2::node::Node<Ipc>,
+    base_cmd: Pub<BaseCommand>,
+    arm_cmd: Pub<ArmCommand>,
+    base_state: Sub<BaseState>,
+    arm_state: Sub<ArmState>,
+    seq: u64,
+}
+
+impl StopSender {
+    /// Opens the ports on `robot`'s services.
+    pub fn open(robot: &str) -> Result<Self> {
+        let node = services::node(&format!("stop-{}", std::process::id()))?;
+        Ok(Self {
+            base_cmd: services::publisher::<BaseCommandTopic>(&node, robot)?,
+            arm_cmd: services::publisher::<ArmCommandTopic>(&node, robot)?,
+            base_state: services::subscriber::<BaseStateTopic>(&node, robot)?,
+            arm_state: services::subscriber::<ArmStateTopic>(&node, robot)?,
+            _node: node,
+            seq: 0,
+        })
+    }
+
+    /// Sends `kind` to both layers every [`STOP_RESEND`] (a new publisher's first samples
+    /// can go before the layers connect to it) until each layer publishes a state stamped
+    /// after the first send that shows it taken, or `timeout` passes; `start_ns` is the
+    /// caller's start (CLOCK_MONOTONIC), from which the returned times count.
+    pub fn send_until_seen(
+        &mut self,
+        kind: StopKind,
+        start_ns: u64,
+        timeout: Duration,
+    ) -> Result<StopSeen> {
+        let (base, arm) = kind.codes();
+        let first = now_ns();
+        let begun = Instant::now();
+        let mut seen = StopSeen {
+            first_send_ns: first.saturating_sub(start_ns),
+            ..StopSeen::default()
+        };
+        loop {
+            self.seq += 1;
+            let header = Header::new(agent::CONSOLE, self.seq, now_ns());
+            if seen.base_ns.is_none() {
+                let cmd = BaseCommand {
+                    header,
+                    kind: base,
+                    ..Default::default()
+                };
+                services::publish(&self.base_cmd, cmd).context("publishing a base command")?;
+            }
+            if seen.arm_ns.is_none() {
+                let cmd = ArmCommand {
+                    header,
+                    kind: arm,
+                    ..Default::default()
+                };
+                services::publish(&self.arm_cmd, cmd).context("publishing an arm command")?;
+            }
+            let after = |stamp: u64| stamp >= first;
+            while let Ok(Some(s)) = self.base_state.receive() {
+                let s = *s.payload();
+                if seen.base_ns.is_none()
+                    && after(s.header.stamp_ns)
+                    && kind.seen_in(s.mode, s.flags)
+                {
+                    seen.base_ns = Some(s.header.stamp_ns.saturating_sub(start_ns));
+                }
+            }
+            while let Ok(Some(s)) = self.arm_state.receive() {
+                let s = *s.payload();
+                if seen.arm_ns.is_none()
+                    && after(s.header.stamp_ns)
+                    && kind.seen_in(s.mode, s.flags)
+                {
+                    seen.arm_ns = Some(s.header.stamp_ns.saturating_sub(start_ns));
+                }
+            }
+            if (seen.base_ns.is_some() && seen.arm_ns.is_some()) || begun.elapsed() > timeout {
+                return Ok(seen);
+            }
+            std::thread::sleep(STOP_RESEND);
         }
     }
 }

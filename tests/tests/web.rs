@@ -816,6 +816,217 @@ fn without_a_login_nothing_but_the_page_is_served_and_refusals_are_counted() {
     println!("counters: {json}");
     assert_eq!(json["counters"]["login_failed"], json!(3));
     assert_eq!(json["counters"]["unauthenticated"], json!(6));
+    // The e-stop works without a login from this machine (and says so), and only with
+    // its header (which a page of another site cannot send without a CORS preflight).
+    let (code, body) = get("/estop", "");
+    assert_eq!(code, 200);
+    assert!(body.contains(r#""open":true"#), "GET /estop: {body}");
+    let post = |extra: &str| {
+        http(
+            r.port,
+            &format!(
+                "POST /estop HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\nContent-Length: 0\r\n{extra}\r\n"
+            ),
+        )
+    };
+    assert_eq!(post("").0, 400, "an e-stop without its header");
+    let (code, body) = post("X-Robuter-Estop: 1\r\n");
+    assert_eq!(
+        code, 200,
+        "an e-stop from this machine without a login: {body}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Reads the page's session log.
+async fn log_lines(c: &Client) -> Vec<String> {
+    js(
+        c,
+        "return window.robuter.session ? window.robuter.session.log : []",
+    )
+    .await
+    .as_array()
+    .map(|a| {
+        a.iter()
+            .filter_map(|l| l.as_str().map(str::to_owned))
+            .collect()
+    })
+    .unwrap_or_default()
+}
+
+#[test]
+fn the_page_estop_is_live_without_a_login_and_while_reconnecting_and_the_drive_follows_the_mode() {
+    let Some((chromium, chromedriver)) = browser() else {
+        return;
+    };
+    let _g = serial();
+    let dir = temp_dir("estop");
+    let ops = operators_file(&dir);
+    let r = bring_up("webstop", "table_near", &ops, true);
+    let driver = Driver::start(&chromedriver);
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    rt.block_on(async {
+        let a = open_browser(&driver, &chromium, &dir.join("profile-a")).await;
+        let mut w = Watch::new(&r.id);
+        let latched = |s: &BaseState| s.flags & rt_core::frames::status::ESTOP_LATCHED != 0;
+        let start = Instant::now();
+        while w.last_base.is_none_or(|s| s.header.seq < 50) {
+            assert!(start.elapsed() < Duration::from_secs(30), "no base state");
+            w.poll();
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+
+        // The login page: the e-stop is live (this machine) and does what it says.
+        a.goto(&format!("http://127.0.0.1:{}/", r.port)).await.unwrap();
+        until(&a, "the e-stop checked", Duration::from_secs(10),
+            "return window.robuter.estopOpen === true && !document.getElementById('estop').disabled").await;
+        assert!(!latched(&w.base()));
+        a.find(Locator::Id("estop")).await.unwrap().click().await.unwrap();
+        until(&a, "the e-stop sent from the login page", Duration::from_secs(5),
+            "return document.getElementById('estop-status').textContent === 'E-STOP sent'").await;
+        let start = Instant::now();
+        while !latched(&w.base()) || w.arm().flags & rt_core::frames::status::ESTOP_LATCHED == 0 {
+            assert!(start.elapsed() < Duration::from_secs(2), "the login page's e-stop latched nothing");
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        println!("the login page's e-stop: latched (base and arm) {:.0} ms after the click returned", start.elapsed().as_secs_f64() * 1e3);
+        shot(&a, "estop_01_login_page").await;
+
+        // Logged in: supervisory mode (the SA's start), the drive controls are off and say
+        // why; the server refuses velocities sent past the page, logged once per hold.
+        login(&a, r.port, "alice", "alice-pw").await;
+        until(&a, "in control", Duration::from_secs(30),
+            "return !!(window.robuter.state && window.robuter.state.sa && window.robuter.session && window.robuter.session.control)").await;
+        until(&a, "the latched e-stop shown", Duration::from_secs(5),
+            "return /latched/.test(document.getElementById('estop-status').textContent)").await;
+        a.find(Locator::Id("reset")).await.unwrap().click().await.unwrap();
+        let start = Instant::now();
+        while latched(&w.base()) {
+            assert!(start.elapsed() < Duration::from_secs(3), "reset released nothing");
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        until(&a, "supervisory mode", Duration::from_secs(10),
+            "return window.robuter.state.sa.control === 'supervisory'").await;
+        assert_eq!(js(&a, "return document.getElementById('back').disabled").await, json!(true));
+        let hint = js(&a, "return document.getElementById('drive-hint').textContent").await;
+        println!("the drive hint in supervisory mode: {hint}");
+        assert!(hint.as_str().unwrap().contains("supervisory"), "{hint}");
+        until_still(&mut w, Duration::from_secs(5)).await;
+        let p0 = w.pose();
+        press(&a, "back").await;
+        tokio::time::sleep(Duration::from_millis(600)).await;
+        unpress(&a).await;
+        let key = KeyActions::new("keys".into()).then(KeyAction::Down { value: '\u{E015}' });
+        a.find(Locator::Id("plan")).await.unwrap().click().await.unwrap();
+        a.perform_actions(key).await.unwrap();
+        tokio::time::sleep(Duration::from_millis(600)).await;
+        let up = KeyActions::new("keys".into()).then(KeyAction::Up { value: '\u{E015}' });
+        a.perform_actions(up).await.unwrap();
+        assert!(moved(p0, w.pose()) < 2e-3, "▼ or ArrowDown moved the base in supervisory mode");
+        let c0 = counters(&a).await["wrong_mode"].as_u64().unwrap();
+        js(&a, r#"window.__held = setInterval(() => window.robuter.ws.send('{"t":"base","v":-1,"w":0}'), 50);
+            return true"#).await;
+        tokio::time::sleep(Duration::from_millis(600)).await;
+        js(&a, "clearInterval(window.__held); window.robuter.ws.send('{\"t\":\"stop\",\"part\":\"base\"}'); return true").await;
+        tokio::time::sleep(Duration::from_millis(600)).await;
+        let c1 = counters(&a).await["wrong_mode"].as_u64().unwrap();
+        assert!(moved(p0, w.pose()) < 2e-3, "velocities past the page moved the base in supervisory mode");
+        assert!(c1 >= c0 + 8, "the server did not refuse the held velocity ({c0} → {c1})");
+        let reply = js(&a, "return document.getElementById('reply').textContent").await;
+        assert!(reply.as_str().unwrap().contains("supervisory mode"), "the refusal: {reply}");
+        let log = log_lines(&a).await;
+        let refused: Vec<&String> = log.iter().filter(|l| l.contains("supervisory mode")).collect();
+        println!("refused held velocity ({} messages), logged: {refused:#?}", c1 - c0);
+        assert_eq!(refused.len(), 2, "one line for the hold and one with its count: {log:#?}");
+        assert!(refused[1].contains("repeats"), "{log:#?}");
+        shot(&a, "estop_02_supervisory").await;
+
+        // Direct mode: the controls are on and drive.
+        a.find(Locator::Id("mode")).await.unwrap().select_by_value("direct").await.unwrap();
+        until(&a, "direct mode, buttons on", Duration::from_secs(10),
+            "return window.robuter.state.sa.control === 'direct' && !document.getElementById('back').disabled").await;
+        let p0 = w.pose();
+        press(&a, "back").await;
+        tokio::time::sleep(Duration::from_millis(800)).await;
+        unpress(&a).await;
+        println!("held ▼ 0.8 s in direct mode: moved {:.3} m", moved(p0, w.pose()));
+        assert!(moved(p0, w.pose()) > 0.02, "▼ did not drive in direct mode");
+        until_still(&mut w, Duration::from_secs(3)).await;
+
+        // The socket drops: a message it cannot send is shown as not sent, and the e-stop
+        // goes anyway (POST /estop), while the page reconnects.
+        js(&a, "window.robuter.ws.close(); return true").await;
+        a.find(Locator::Id("stopbase")).await.unwrap().click().await.unwrap();
+        let reply = js(&a, "return document.getElementById('reply').textContent").await;
+        println!("a stop while the socket is down: {reply}");
+        assert!(reply.as_str().unwrap().contains("NOT SENT"), "{reply}");
+        assert!(js(&a, "return window.robuter.unsent").await.as_u64().unwrap() >= 1);
+        let esc = KeyActions::new("keys".into())
+            .then(KeyAction::Down { value: '\u{E00C}' })
+            .then(KeyAction::Up { value: '\u{E00C}' });
+        a.perform_actions(esc).await.unwrap();
+        let start = Instant::now();
+        while !latched(&w.base()) {
+            assert!(start.elapsed() < Duration::from_secs(2), "the e-stop while reconnecting latched nothing");
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        println!("the e-stop (Escape) with the socket down: latched {:.0} ms after the key", start.elapsed().as_secs_f64() * 1e3);
+        until(&a, "e-stop shown", Duration::from_secs(5),
+            "return /E-STOP (sent|latched)/.test(document.getElementById('estop-status').textContent)").await;
+        until(&a, "reconnected, in control", Duration::from_secs(10),
+            "return window.robuter.ws.readyState === 1 && window.robuter.session && window.robuter.session.control").await;
+        shot(&a, "estop_03_reconnected").await;
+        a.find(Locator::Id("reset")).await.unwrap().click().await.unwrap();
+        let start = Instant::now();
+        while latched(&w.base()) {
+            assert!(start.elapsed() < Duration::from_secs(3), "reset released nothing");
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+
+        // Under a CPU hog at normal priority (twice the cores): the page keeps control
+        // (the lease is kept by the socket's traffic) and the rate it shows is true.
+        if let Ok(mut hog) = std::process::Command::new("stress-ng")
+            .args(["--cpu", "4", "--timeout", "60s", "--quiet"])
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .process_group(0)
+            .spawn()
+        {
+            let start = Instant::now();
+            let (mut samples, mut lost, mut rates) = (0, 0, Vec::new());
+            while start.elapsed() < Duration::from_secs(20) {
+                let s = js(&a, "return [window.robuter.session.control, window.robuter.session.lost, window.robuter.rate]").await;
+                samples += 1;
+                if s[0] != json!(true) || !s[1].is_null() {
+                    lost += 1;
+                    println!("under the hog: {s}");
+                }
+                rates.push(s[2].as_f64().unwrap_or(0.0));
+                tokio::time::sleep(Duration::from_millis(250)).await;
+            }
+            // SAFETY: kill(2) on the process group of our own child.
+            unsafe {
+                libc::kill(-(hog.id() as i32), libc::SIGKILL);
+            }
+            let _ = hog.wait();
+            rates.sort_by(f64::total_cmp);
+            println!(
+                "stress-ng --cpu 4, 20 s: control lost in {lost} of {samples} samples; state updates shown min {:.1} / max {:.1} /s (25 published)",
+                rates[0], rates[rates.len() - 1]
+            );
+            assert_eq!(lost, 0, "the page lost control under the hog");
+            assert!(rates[rates.len() - 1] <= 27.0, "the page over-reads the state rate");
+            let log = log_lines(&a).await;
+            assert!(!log.iter().any(|l| l.contains("lost control")), "{log:#?}");
+        } else {
+            assert!(std::env::var_os("ROBUTER_REQUIRE_STRESS").is_none(), "stress-ng is needed");
+            println!("SKIPPED the hog part: stress-ng is needed (`apt-get install -y stress-ng`)");
+        }
+        a.close().await.unwrap();
+    });
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -8,7 +8,7 @@ use super::LinkError;
 use iceoryx2::prelude::ZeroCopySend;
 use rt_core::cycle::now_ns;
 use rt_core::frames::{BaseState, Header, agent};
-use rt_core::services::Topic;
+use rt_core::services::{Ports, Topic};
 use std::fmt::Debug;
 use std::mem::MaybeUninit;
 
@@ -56,8 +56,8 @@ impl Topic for CameraTopic {
     const PATH: &'static str = "camera/image";
     const HISTORY: usize = 1;
     const BUFFER: usize = 2;
-    const PUBLISHERS: usize = 1;
-    const SUBSCRIBERS: usize = 4;
+    const PUBLISHERS: Ports = Ports::Fixed(1);
+    const SUBSCRIBERS: Ports = Ports::Fixed(4);
 }
 
 /// A pixel that can be written: a plain byte (the TCP send buffer) or a byte of a loaned,

@@ -13,9 +13,12 @@ use std::sync::Mutex;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
-/// The control lease lapses when the holder's page sent nothing for this long (it pings
-/// four times a second), or at once when its WebSocket closes.
-pub const LEASE: Duration = Duration::from_millis(1500);
+/// The control lease lapses when nothing came from the holder's socket for this long, or
+/// at once when its WebSocket closes. Every frame renews it: the page's messages and pings
+/// (4 a second) and the pongs its browser returns to the server's pings (4 a second, sent
+/// without the page's script, so a busy page keeps control). Losing it is never silent:
+/// the page says so.
+pub const LEASE: Duration = Duration::from_millis(3000);
 
 /// Lines of the command log kept for the page.
 pub const LOG_LINES: usize = 40;
@@ -145,6 +148,8 @@ pub struct Counters {
     pub malformed: AtomicU64,
     /// WebSocket messages longer than the console takes.
     pub oversized: AtomicU64,
+    /// Velocity commands in a mode where the operator does not drive (supervisory).
+    pub wrong_mode: AtomicU64,
     /// Commands accepted and sent.
     pub commands: AtomicU64,
 }
@@ -164,6 +169,7 @@ impl Counters {
             "not_holder": g(&self.not_holder),
             "malformed": g(&self.malformed),
             "oversized": g(&self.oversized),
+            "wrong_mode": g(&self.wrong_mode),
             "commands": g(&self.commands),
         })
     }
@@ -259,6 +265,15 @@ impl Access {
         let h = self.holder.lock().unwrap_or_else(|e| e.into_inner());
         h.as_ref()
             .is_some_and(|x| x.conn == conn && now.duration_since(x.seen) < LEASE)
+    }
+
+    /// How long nothing came from `conn`'s socket, if it is (or was, its lease lapsed) the
+    /// holder.
+    pub fn silent_for(&self, conn: u64, now: Instant) -> Option<Duration> {
+        let h = self.holder.lock().unwrap_or_else(|e| e.into_inner());
+        h.as_ref()
+            .filter(|x| x.conn == conn)
+            .map(|x| now.duration_since(x.seen))
     }
 
     /// Gives control up if `conn` holds it; whether it did.

@@ -25,7 +25,7 @@ use rt_core::services::{
 };
 use serde_json::{Value, json};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::sync::mpsc::Receiver;
 use std::time::{Duration, Instant};
 use tokio::sync::watch;
@@ -146,12 +146,22 @@ struct Bridge {
     work_us: f64,
 }
 
+/// What the bridge shares with the web tasks besides the order queue.
+pub struct Shared {
+    /// An emergency stop to send (set by a page or `POST /estop`), taken first in every
+    /// turn of the loop: never behind other orders, never lost to a full queue.
+    pub estop: Arc<AtomicBool>,
+    /// The SA's control mode (a `ControlMode` code), for the sessions' mode check.
+    pub control: Arc<AtomicU32>,
+}
+
 /// Runs the bridge until `stop` is set: `orders` in, snapshots out.
 pub fn run(
     kb: Arc<KnowledgeBase>,
     robot: &str,
     orders: Receiver<Order>,
     snapshot: watch::Sender<Arc<str>>,
+    shared: Shared,
     stop: Arc<AtomicBool>,
 ) -> Result<()> {
     let node = services::node(&format!("web-{}", std::process::id()))?;
@@ -178,12 +188,20 @@ pub fn run(
     };
     let mut next_snapshot = Instant::now();
     while !stop.load(Ordering::Acquire) {
+        if shared.estop.swap(false, Ordering::AcqRel)
+            && let Err(e) = b.execute(Order::Estop)
+        {
+            tracing::warn!("web console: emergency stop: {e:#}");
+        }
         while let Ok(o) = orders.try_recv() {
             if let Err(e) = b.execute(o) {
                 tracing::warn!("web console: {e:#}");
             }
         }
         b.follow();
+        shared
+            .control
+            .store(b.control().map_or(0, ControlMode::code), Ordering::Release);
         let now = Instant::now();
         if now >= next_snapshot {
             // On a fixed schedule (a late one moves it on rather than bursting).
@@ -210,6 +228,9 @@ impl Bridge {
         let kb = &self.kb;
         match o {
             Order::Base { v, w } => {
+                if v != 0.0 || w != 0.0 {
+                    self.drives_now()?;
+                }
                 self.base_lease = None;
                 let (v, w) = (v * kb.navigation.v_max, w * kb.navigation.omega_max);
                 if self.control() == Some(ControlMode::Shared) {
@@ -241,6 +262,9 @@ impl Bridge {
             }
             Order::Mode(m) => self.sa.command(SaCmdKind::SetMode, m)?,
             Order::Jog(f) => {
+                if f.iter().any(|x| *x != 0.0) {
+                    self.drives_now()?;
+                }
                 self.arm_lease = None;
                 let mut qd = [0.0; 6];
                 for (i, q) in qd.iter_mut().enumerate() {
@@ -364,6 +388,17 @@ impl Bridge {
                     let _ = self.sa.send_mission(&mut run.frame);
                 }
             }
+        }
+    }
+
+    /// Defense in depth behind the sessions' check: a velocity only in a mode where the
+    /// operator drives (a zero velocity is a stop and passes).
+    fn drives_now(&self) -> Result<()> {
+        let mode = self.control().unwrap_or(ControlMode::None);
+        if super::protocol::operator_drives(mode) {
+            Ok(())
+        } else {
+            anyhow::bail!("a velocity refused: the Supervisory Agent is in {mode} mode")
         }
     }
 

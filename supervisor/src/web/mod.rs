@@ -19,10 +19,24 @@
 //!   (`supervisor web hash-password` makes one); without a file, one operator `operator`
 //!   with a one-time password printed at start. The server listens on localhost unless
 //!   `--listen` says otherwise (then an operators file is required). One operator holds
-//!   control (a lease renewed by the page's messages, lapsing after [`auth::LEASE`] or at
-//!   once when its WebSocket closes); the others see everything, their commands are
-//!   refused and counted. The emergency stop is open to every operator. Every command is
-//!   logged with who sent it.
+//!   control (a lease renewed by every frame of its WebSocket, the browser's pongs to the
+//!   server's pings included, lapsing after [`auth::LEASE`] or at once when its WebSocket
+//!   closes; a loss is shown on the page); the others see everything, their commands are
+//!   refused and counted (a held button's refused repeats logged once per hold, with a
+//!   count). Every command is logged with who sent it.
+//! - **The emergency stop is always live, or visibly not.** It is open to every operator,
+//!   and `POST /estop` (header `X-Robuter-Estop: 1`) takes it without a login from this
+//!   machine (a loopback peer) and with a login from anywhere; `GET /estop` says whether
+//!   this page may use it. The page sends its e-stop over the WebSocket and over
+//!   `POST /estop`, so it works on the login page and while the socket reconnects; one it
+//!   cannot send is shown as NOT SENT and sent again until it goes. An e-stop bypasses the
+//!   order queue (a flag the bridge reads first in every turn), so a full queue never
+//!   loses it. A message the socket cannot send is shown as not sent, never dropped
+//!   silently.
+//! - **The drive controls follow the SA's mode** ([`protocol::operator_drives`]): velocity
+//!   commands (buttons, keys, gamepad, joint jog) drive in direct, shared and traded mode
+//!   (commanding is the take-over) only. The page disables them in the other modes and
+//!   says why; the server refuses them too, counted (`wrong_mode`).
 //! - **Input is checked once** ([`protocol`]): an oversized or malformed message is
 //!   refused, counted and answered; nothing moves. Each page's connection (`session`)
 //!   checks the lease and logs the command before the bridge sends it.
@@ -41,19 +55,20 @@ use auth::{Access, Counters, Operators};
 use axum::Router;
 use axum::extract::rejection::JsonRejection;
 use axum::extract::ws::WebSocketUpgrade;
-use axum::extract::{Json, State};
+use axum::extract::{ConnectInfo, Json, State};
 use axum::http::{HeaderMap, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use bridge::{CameraImage, Order};
 use rt_core::config::KnowledgeBase;
 use rt_core::cycle::now_ns;
+use rt_core::requests::ControlMode;
 use rt_core::world::World;
 use serde_json::json;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::sync::mpsc::SyncSender;
 use std::time::{Duration, Instant};
 use tokio::sync::watch;
@@ -91,6 +106,20 @@ struct App {
     camera_wanted: Arc<AtomicU64>,
     conns: AtomicU64,
     config: String,
+    /// An emergency stop to send: set by any page or `POST /estop`, taken by the bridge
+    /// first in each of its turns.
+    estop: Arc<AtomicBool>,
+    /// The SA's control mode (a `ControlMode` code; 0 unknown), from the bridge.
+    control: Arc<AtomicU32>,
+}
+
+impl App {
+    /// The SA's control mode, if known.
+    fn mode(&self) -> Option<ControlMode> {
+        ControlMode::try_from(self.control.load(Ordering::Acquire))
+            .ok()
+            .filter(|m| *m != ControlMode::None)
+    }
 }
 
 /// Runs the web console until `stop` is set.
@@ -117,11 +146,17 @@ pub fn run(kb: KnowledgeBase, robot: &str, opts: WebOptions, stop: Arc<AtomicBoo
     let (snap_tx, snapshot) = watch::channel::<Arc<str>>(Arc::from("{\"t\":\"state\"}"));
     let (cam_tx, camera) = watch::channel(None);
     let camera_wanted = Arc::new(AtomicU64::new(0));
+    let estop = Arc::new(AtomicBool::new(false));
+    let control = Arc::new(AtomicU32::new(0));
     let bridge = {
         let (kb, robot, stop) = (Arc::clone(&kb), robot.to_owned(), Arc::clone(&stop));
+        let shared = bridge::Shared {
+            estop: Arc::clone(&estop),
+            control: Arc::clone(&control),
+        };
         std::thread::Builder::new()
             .name("web-bridge".into())
-            .spawn(move || bridge::run(kb, &robot, orders_rx, snap_tx, stop))
+            .spawn(move || bridge::run(kb, &robot, orders_rx, snap_tx, shared, stop))
             .context("starting the bridge thread")?
     };
     let camera_thread = {
@@ -147,6 +182,8 @@ pub fn run(kb: KnowledgeBase, robot: &str, opts: WebOptions, stop: Arc<AtomicBoo
         camera_wanted,
         conns: AtomicU64::new(0),
         config,
+        estop,
+        control,
     });
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
@@ -170,7 +207,7 @@ pub fn run(kb: KnowledgeBase, robot: &str, opts: WebOptions, stop: Arc<AtomicBoo
             }
         };
         tokio::select! {
-            r = axum::serve(listener, router(app)) => r.context("serving"),
+            r = axum::serve(listener, router(app).into_make_service_with_connect_info::<SocketAddr>()) => r.context("serving"),
             () = stopping => Ok(()),
         }
     });
@@ -203,6 +240,7 @@ fn router(app: Arc<App>) -> Router {
         .route("/config", get(config))
         .route("/counters", get(counters))
         .route("/camera.png", get(camera))
+        .route("/estop", get(estop_open).post(estop))
         .route("/ws", get(ws))
         .with_state(app)
 }
@@ -229,8 +267,8 @@ fn config_json(kb: &KnowledgeBase, robot: &str, world: Option<&World>) -> serde_
     })
 }
 
-/// The operator of the request's session cookie, or 401 (counted).
-fn session(app: &App, headers: &HeaderMap) -> Result<(String, String), Response> {
+/// The operator of the request's session cookie, if any (nothing counted).
+fn session_of(app: &App, headers: &HeaderMap) -> Option<(String, String)> {
     let token = headers
         .get_all(header::COOKIE)
         .iter()
@@ -238,7 +276,12 @@ fn session(app: &App, headers: &HeaderMap) -> Result<(String, String), Response>
         .flat_map(|v| v.split(';'))
         .find_map(|c| c.trim().strip_prefix("robuter_session="))
         .map(str::to_owned);
-    match token.and_then(|t| app.access.operator(&t).map(|n| (n, t))) {
+    token.and_then(|t| app.access.operator(&t).map(|n| (n, t)))
+}
+
+/// The operator of the request's session cookie, or 401 (counted).
+fn session(app: &App, headers: &HeaderMap) -> Result<(String, String), Response> {
+    match session_of(app, headers) {
         Some(x) => Ok(x),
         None => {
             Counters::bump(&app.access.counters.unauthenticated);
@@ -323,6 +366,68 @@ async fn counters(State(app): State<Arc<App>>, headers: HeaderMap) -> Response {
     }
 }
 
+/// The header `POST /estop` needs: a page of another site cannot send it without a CORS
+/// preflight, which this server never grants.
+pub const ESTOP_HEADER: &str = "x-robuter-estop";
+
+/// Who may send an e-stop with this request: the logged-in operator, or (without a
+/// login) a client on this machine; the refusal's reason otherwise.
+fn estop_sender(app: &App, peer: SocketAddr, headers: &HeaderMap) -> Result<String, String> {
+    estop_allowed(session_of(app, headers).map(|(n, _)| n), peer)
+}
+
+/// The e-stop rule: a logged-in operator from anywhere, anyone from this machine.
+fn estop_allowed(operator: Option<String>, peer: SocketAddr) -> Result<String, String> {
+    match operator {
+        Some(name) => Ok(name),
+        None if peer.ip().is_loopback() => Ok(format!("(no login, {peer})")),
+        None => Err(format!(
+            "log in first: without a login the e-stop works only on this machine, and {} is another",
+            peer.ip()
+        )),
+    }
+}
+
+/// `GET /estop`: whether this page may send an e-stop (`open`), and why not.
+async fn estop_open(
+    State(app): State<Arc<App>>,
+    ConnectInfo(peer): ConnectInfo<SocketAddr>,
+    headers: HeaderMap,
+) -> Response {
+    match estop_sender(&app, peer, &headers) {
+        Ok(_) => Json(json!({ "open": true })).into_response(),
+        Err(why) => Json(json!({ "open": false, "why": why })).into_response(),
+    }
+}
+
+/// `POST /estop`: an emergency stop of base and arm (latched) and an abort of the mission,
+/// without the WebSocket; open without a login to a client on this machine.
+async fn estop(
+    State(app): State<Arc<App>>,
+    ConnectInfo(peer): ConnectInfo<SocketAddr>,
+    headers: HeaderMap,
+) -> Response {
+    if headers.get(ESTOP_HEADER).is_none() {
+        return (
+            StatusCode::BAD_REQUEST,
+            format!("an e-stop request carries the header `{ESTOP_HEADER}: 1`\n"),
+        )
+            .into_response();
+    }
+    match estop_sender(&app, peer, &headers) {
+        Ok(who) => {
+            app.estop.store(true, Ordering::Release);
+            Counters::bump(&app.access.counters.commands);
+            app.access.log(&who, "emergency stop (POST /estop)");
+            (StatusCode::OK, "emergency stop sent\n").into_response()
+        }
+        Err(why) => {
+            Counters::bump(&app.access.counters.unauthenticated);
+            (StatusCode::FORBIDDEN, format!("{why}\n")).into_response()
+        }
+    }
+}
+
 #[derive(serde::Deserialize)]
 struct CameraQuery {
     /// The stamp of the image the page has: wait (up to [`CAMERA_WAIT`]) for a newer one.
@@ -388,5 +493,25 @@ async fn ws(
             .max_frame_size(WS_LIMIT)
             .on_upgrade(move |s| session::connection(app, name, s)),
         Err(e) => e.into_response(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_estop_needs_a_login_only_from_another_machine() {
+        let local: SocketAddr = "127.0.0.1:5000".parse().unwrap();
+        let local6: SocketAddr = "[::1]:5000".parse().unwrap();
+        let remote: SocketAddr = "192.168.1.20:5000".parse().unwrap();
+        assert!(estop_allowed(None, local).is_ok());
+        assert!(estop_allowed(None, local6).is_ok());
+        let why = estop_allowed(None, remote).unwrap_err();
+        assert!(why.contains("log in"), "{why}");
+        assert_eq!(
+            estop_allowed(Some("alice".into()), remote).as_deref(),
+            Ok("alice")
+        );
     }
 }

@@ -1,6 +1,7 @@
 //! The page's messages over the WebSocket: JSON objects tagged by `t`, each checked once
 //! here (size, fields, finite numbers in range) before anything is sent to the robot.
 
+use rt_core::requests::ControlMode;
 use serde::Deserialize;
 
 /// The longest message the console takes (bytes); a mission file uploaded from the page
@@ -98,6 +99,17 @@ pub enum ClientMsg {
     HandBack,
 }
 
+/// Whether the operator's velocity commands (the page's hold-to-move buttons, keys and
+/// gamepad, the joint jog) drive in the SA's `mode`: direct, shared (through the obstacle
+/// avoidance) and traded (commanding is the take-over, paper §3). Supervisory mode takes
+/// targets and missions only; an unknown mode (no SA) drives nothing.
+pub fn operator_drives(mode: ControlMode) -> bool {
+    matches!(
+        mode,
+        ControlMode::Direct | ControlMode::Shared | ControlMode::Traded
+    )
+}
+
 /// A part of the robot.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -161,6 +173,16 @@ impl ClientMsg {
     pub fn repeated(&self) -> bool {
         matches!(self, Self::Ping | Self::Base { .. } | Self::Jog { .. })
     }
+
+    /// Whether it is a velocity command that moves something (only in the modes where
+    /// [`operator_drives`]); a zero velocity is a stop and always allowed.
+    pub fn drives(&self) -> bool {
+        match self {
+            Self::Base { v, w } => *v != 0.0 || *w != 0.0,
+            Self::Jog { qd } => qd.iter().any(|x| *x != 0.0),
+            _ => false,
+        }
+    }
 }
 
 #[cfg(test)]
@@ -204,6 +226,36 @@ mod tests {
         }
         let big = format!(r#"{{"t":"check","toml":"{}"}}"#, "x".repeat(MAX_MESSAGE));
         assert_eq!(ClientMsg::parse(&big), Err(Refusal::Oversized));
+    }
+
+    #[test]
+    fn velocities_drive_only_in_direct_shared_and_traded_mode() {
+        assert!(ClientMsg::Base { v: 0.5, w: 0.0 }.drives());
+        assert!(
+            ClientMsg::Jog {
+                qd: [0.0, 0.3, 0.0, 0.0, 0.0, 0.0]
+            }
+            .drives()
+        );
+        assert!(!ClientMsg::Base { v: 0.0, w: 0.0 }.drives());
+        assert!(
+            !ClientMsg::Target {
+                x: 1.0,
+                y: 0.0,
+                th: 0.0
+            }
+            .drives()
+        );
+        assert!(!ClientMsg::Estop.drives());
+        for (m, drives) in [
+            (ControlMode::None, false),
+            (ControlMode::Supervisory, false),
+            (ControlMode::Direct, true),
+            (ControlMode::Traded, true),
+            (ControlMode::Shared, true),
+        ] {
+            assert_eq!(operator_drives(m), drives, "{m:?}");
+        }
     }
 
     #[test]

@@ -1,16 +1,21 @@
 //! One page's WebSocket connection: snapshots and session info out, the operator's
-//! commands in, each checked ([`protocol`](super::protocol)), allowed (the control lease)
-//! and logged before it becomes an [`Order`] for the bridge.
+//! commands in, each checked ([`protocol`](super::protocol)), allowed (the control lease,
+//! the SA's mode for velocities) and logged before it becomes an [`Order`] for the bridge.
+//!
+//! The control lease is kept by the socket's own traffic: every frame from the holder's
+//! page renews it, the page's pings and the pongs its browser sends (without the page's
+//! script) to the pings this task sends every [`SESSION_PERIOD`]. Losing control is never
+//! silent: the session message says why, until control is taken again.
 
 use super::auth::Counters;
 use super::bridge::{self, Order};
-use super::protocol::{self, ClientMsg, Part, Refusal};
+use super::protocol::{self, ClientMsg, Part, Refusal, operator_drives};
 use super::{App, SESSION_PERIOD};
 use crate::mission::{EMBEDDED_MISSIONS, MissionFile};
 use anyhow::{Result, bail};
 use axum::extract::ws::{Message, WebSocket};
 use rt_core::odometry::Pose2;
-use rt_core::requests::SaCmdKind;
+use rt_core::requests::{ControlMode, SaCmdKind};
 use serde_json::json;
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
@@ -27,6 +32,9 @@ pub(super) async fn connection(app: Arc<App>, name: String, mut socket: WebSocke
         name,
         moving: false,
         last_logged: String::new(),
+        refused_hold: None,
+        had_control: false,
+        lost: None,
     };
     if app.access.take(id, &conn.name, Instant::now()) {
         app.access.log(&conn.name, "connected; holds control");
@@ -36,6 +44,10 @@ pub(super) async fn connection(app: Arc<App>, name: String, mut socket: WebSocke
     loop {
         tokio::select! {
             m = socket.recv() => {
+                // Any frame from the holder's socket keeps its lease (pongs included).
+                if matches!(m, Some(Ok(_))) {
+                    app.access.renew(id, Instant::now());
+                }
                 let reply = match m {
                     Some(Ok(Message::Text(t))) => conn.handle(&app, t.as_str()),
                     Some(Ok(Message::Binary(b))) => {
@@ -73,19 +85,39 @@ pub(super) async fn connection(app: Arc<App>, name: String, mut socket: WebSocke
             _ = tick.tick() => {
                 let now = Instant::now();
                 let holder = app.access.holder(now);
+                let control = app.access.holds(id, now);
+                if conn.had_control && !control {
+                    let why = match app.access.silent_for(id, now) {
+                        Some(d) => format!("you lost control: nothing came from your page for {:.1} s (lease {:.1} s)", d.as_secs_f64(), super::auth::LEASE.as_secs_f64()),
+                        None => "you lost control".to_owned(),
+                    };
+                    app.access.log(&conn.name, &why);
+                    conn.lost = Some(why);
+                } else if control {
+                    conn.lost = None;
+                }
+                conn.had_control = control;
                 let s = json!({
                     "t": "session", "you": conn.name, "conn": id,
-                    "control": app.access.holds(id, now),
+                    "control": control,
                     "holder": holder,
+                    "lost": conn.lost,
+                    "mode": app.mode().map(ControlMode::name),
                     "counters": app.access.counters.json(),
                     "log": app.access.log_tail(12),
                 });
                 if socket.send(Message::Text(s.to_string().into())).await.is_err() {
                     break;
                 }
+                // The browser answers with a pong by itself: the lease does not wait on
+                // the page's script (a busy page's timers run late).
+                if socket.send(Message::Ping(Default::default())).await.is_err() {
+                    break;
+                }
             }
         }
     }
+    conn.end_hold(&app);
     if app.access.release(id) {
         app.access.log(&conn.name, "disconnected; control released");
         if conn.moving {
@@ -99,12 +131,25 @@ pub(super) async fn connection(app: Arc<App>, name: String, mut socket: WebSocke
     }
 }
 
+/// A held button's repeats being refused: what, why, how many.
+struct RefusedHold {
+    what: String,
+    why: String,
+    count: u64,
+}
+
 /// One connection's own state.
 struct Conn {
     id: u64,
     name: String,
     moving: bool,
     last_logged: String,
+    /// The held button whose repeats are refused (logged once per hold, with a count).
+    refused_hold: Option<RefusedHold>,
+    /// Held control at the last session message.
+    had_control: bool,
+    /// Why control was lost, shown until it is taken again.
+    lost: Option<String>,
 }
 
 impl Conn {
@@ -117,6 +162,57 @@ impl Conn {
         app.access
             .log(&self.name, &format!("message refused: {why}"));
         json!({ "t": "reply", "ok": false, "text": format!("refused: {why}") })
+    }
+
+    /// A refused command: logged (a held button's repeats once per hold, counted), and
+    /// answered (a hold's repeats once).
+    fn refuse(
+        &mut self,
+        app: &App,
+        m: &ClientMsg,
+        what: &str,
+        why: String,
+    ) -> Option<serde_json::Value> {
+        let key = format!("{:?}", std::mem::discriminant(m));
+        if m.repeated() {
+            if let Some(h) = &mut self.refused_hold
+                && h.what == key
+                && h.why == why
+            {
+                h.count += 1;
+                return None;
+            }
+            self.end_hold(app);
+            app.access.log(
+                &self.name,
+                &format!("refused ({why}): {what} (held: its repeats are counted)"),
+            );
+            self.refused_hold = Some(RefusedHold {
+                what: key,
+                why: why.clone(),
+                count: 1,
+            });
+        } else {
+            self.end_hold(app);
+            app.access
+                .log(&self.name, &format!("refused ({why}): {what}"));
+        }
+        Self::reply(false, format!("refused: {why}"))
+    }
+
+    /// Logs how many repeats of a refused hold came, once the hold ends.
+    fn end_hold(&mut self, app: &App) {
+        if let Some(h) = self.refused_hold.take()
+            && h.count > 1
+        {
+            app.access.log(
+                &self.name,
+                &format!(
+                    "refused ({}): {} repeats of the held button in all",
+                    h.why, h.count
+                ),
+            );
+        }
     }
 
     fn reply(ok: bool, text: impl Into<String>) -> Option<serde_json::Value> {
@@ -146,6 +242,8 @@ impl Conn {
                 };
             }
             ClientMsg::Release => {
+                // Given up, not lost.
+                self.had_control = false;
                 if app.access.release(self.id) {
                     app.access.log(&self.name, "released control");
                 }
@@ -165,11 +263,21 @@ impl Conn {
         if m.commands() && !holds {
             Counters::bump(&app.access.counters.not_holder);
             let h = app.access.holder(now).unwrap_or_else(|| "nobody".into());
-            app.access.log(
-                &self.name,
-                &format!("refused (not in control, {h} is): {what}"),
-            );
-            return Self::reply(false, format!("refused: {h} holds control"));
+            return self.refuse(app, &m, &what, format!("{h} holds control"));
+        }
+        if m.drives() {
+            let mode = app.mode();
+            if !mode.is_some_and(operator_drives) {
+                Counters::bump(&app.access.counters.wrong_mode);
+                let why = match mode {
+                    Some(m) => format!("the drive controls work in direct, shared or traded mode, and the Supervisory Agent is in {m} mode"),
+                    None => "the drive controls work in direct, shared or traded mode, and the Supervisory Agent's mode is unknown (is it running?)".to_owned(),
+                };
+                return self.refuse(app, &m, &what, why);
+            }
+        }
+        if !m.repeated() {
+            self.end_hold(app);
         }
         let order = match m {
             ClientMsg::Base { v, w } => {
@@ -183,7 +291,13 @@ impl Conn {
                     arm: part != Some(Part::Base),
                 }
             }
-            ClientMsg::Estop => Order::Estop,
+            ClientMsg::Estop => {
+                // Never queued behind other orders, never lost to a full queue.
+                app.estop.store(true, Ordering::Release);
+                Counters::bump(&app.access.counters.commands);
+                app.access.log(&self.name, "emergency stop");
+                return Self::reply(true, "emergency stop sent");
+            }
             ClientMsg::Reset => Order::Reset,
             ClientMsg::Mode { mode } => match crate::cli::mode_named(&mode) {
                 Some(m) => Order::Mode(m),

@@ -3,12 +3,62 @@
 const $ = (id) => document.getElementById(id);
 const R = window.robuter = {
   state: null, session: null, config: null, ws: null, path: [], rate: 0, stateCount: 0,
-  lastPress: 0, replies: [], cameraRate: 0,
+  lastPress: 0, replies: [], cameraRate: 0, draws: 0, unsent: 0, unsentLast: null,
+  estopOpen: false, estopPending: false, estopSent: 0, estopStatus: '', drives: null, driveMode: null,
 };
 const deg = (r) => r * 180 / Math.PI;
 
+// A message the socket cannot send is never dropped silently: it is counted and shown.
+// (Nothing is queued but the e-stop: a held velocity sent late would be a stale command.)
 function send(msg) {
-  if (R.ws && R.ws.readyState === WebSocket.OPEN) R.ws.send(JSON.stringify(msg));
+  if (R.ws && R.ws.readyState === WebSocket.OPEN) { R.ws.send(JSON.stringify(msg)); return true; }
+  R.unsent++;
+  R.unsentLast = msg.t;
+  if (msg.t !== 'ping') say(false, 'NOT SENT (' + msg.t + '): the connection to the console is down; reconnecting');
+  return false;
+}
+function say(ok, text) {
+  $('reply').textContent = text;
+  $('reply').className = ok ? 'good' : 'bad';
+}
+
+// ---- the emergency stop: WebSocket and POST /estop; live, or visibly not ----
+function showEstop(text, ok) {
+  R.estopStatus = text;
+  $('estop-status').textContent = text;
+  $('estop-status').className = ok === null ? '' : (ok ? 'good' : 'bad');
+}
+function setEstopOpen(open, why) {
+  R.estopOpen = open;
+  $('estop').disabled = !open;
+  $('estop').title = open ? 'Emergency stop (Escape key)' : 'unavailable: ' + why;
+  if (!open) showEstop('E-stop unavailable here: ' + why, false);
+  else if (/unavailable/.test(R.estopStatus)) showEstop('', null);
+}
+async function checkEstop() {
+  try {
+    const j = await (await fetch('/estop', { cache: 'no-store' })).json();
+    setEstopOpen(j.open, j.why || '');
+  } catch (e) { setEstopOpen(false, 'the console does not answer'); }
+}
+async function estopHttp() {
+  R.estopPending = true;
+  try {
+    const r = await fetch('/estop', { method: 'POST', headers: { 'X-Robuter-Estop': '1' }, cache: 'no-store' });
+    const t = (await r.text()).trim();
+    R.estopPending = false;
+    if (r.ok) { R.estopSent++; showEstop('E-STOP sent', true); } else { showEstop('E-STOP NOT SENT: ' + t, false); }
+  } catch (e) {
+    // The console does not answer: say so, and send it again until it goes.
+    showEstop('E-STOP NOT SENT: the console does not answer; sending again (a shell: `robot estop`)', false);
+    setTimeout(() => { if (R.estopPending) estopHttp(); }, 500);
+  }
+}
+function estop() {
+  release(false);
+  if (R.ws && R.ws.readyState === WebSocket.OPEN) R.ws.send(JSON.stringify({ t: 'estop' }));
+  showEstop('E-STOP: sending', null);
+  estopHttp();
 }
 
 // ---- login ----
@@ -26,12 +76,14 @@ $('logout').onclick = async () => { await fetch('/logout', { method: 'POST' }); 
 
 async function start() {
   const r = await fetch('/config');
-  if (!r.ok) return; // not logged in: the form stays
+  if (!r.ok) { checkEstop(); return; } // not logged in: the form stays, the e-stop says if it works
+  setEstopOpen(true, '');
   R.config = await r.json();
   $('login-panel').hidden = true;
   $('app').hidden = false;
   $('robot').textContent = R.config.robot;
   buildArm();
+  setDrive(null);
   for (const m of R.config.missions) {
     const o = document.createElement('option'); o.value = m; o.textContent = m; $('mission-select').append(o);
   }
@@ -42,24 +94,59 @@ async function start() {
 function connect() {
   const ws = new WebSocket((location.protocol === 'https:' ? 'wss://' : 'ws://') + location.host + '/ws');
   R.ws = ws;
+  ws.onopen = () => {
+    // An e-stop that could not go out goes now.
+    if (R.estopPending) { ws.send(JSON.stringify({ t: 'estop' })); }
+  };
   ws.onmessage = (ev) => {
     const m = JSON.parse(ev.data);
-    if (m.t === 'state') { R.state = m; R.stateCount++; const t0 = performance.now(); draw(m); R.drawMs = performance.now() - t0; }
+    // State comes at 25 Hz: kept, and drawn at most once per animation frame.
+    if (m.t === 'state') { R.state = m; R.stateCount++; scheduleDraw(); }
     else if (m.t === 'session') { R.session = m; showSession(m); }
     else if (m.t === 'reply') { R.replies.push(m); showReply(m); }
   };
-  ws.onclose = () => { $('role').textContent = 'disconnected: reconnecting'; setTimeout(connect, 1000); };
+  ws.onclose = () => {
+    $('role').textContent = 'disconnected: reconnecting';
+    $('role').className = 'bad';
+    release(false);
+    setTimeout(connect, 1000);
+  };
+}
+let drawPending = false;
+function scheduleDraw() {
+  if (drawPending) return;
+  drawPending = true;
+  requestAnimationFrame(() => {
+    drawPending = false;
+    const t0 = performance.now();
+    draw(R.state);
+    R.drawMs = performance.now() - t0;
+    R.draws++;
+  });
 }
 setInterval(() => send({ t: 'ping' }), 250);
-setInterval(() => { R.rate = R.stateCount; R.stateCount = 0; $('rate').textContent = R.rate; }, 1000);
+// The rate over the time that really passed (a busy page runs this timer late).
+let rateT0 = performance.now();
+setInterval(() => {
+  const now = performance.now();
+  R.rate = R.stateCount * 1000 / (now - rateT0);
+  R.stateCount = 0; rateT0 = now;
+  $('rate').textContent = R.rate.toFixed(1);
+}, 1000);
 
 function showSession(s) {
   $('role').textContent = s.you + (s.control ? ': in control' : ': watching');
+  $('role').className = s.control ? 'good' : '';
+  // A loss of control is never silent: the server says why until control is taken again.
+  $('lost').hidden = !s.lost;
+  $('lost').textContent = s.lost ? s.lost + '. Press "Take control" to drive again.' : '';
+  if (s.lost) release(false);
   $('watching').hidden = s.control;
   $('holder').textContent = s.holder || 'nobody';
   $('counters').textContent = 'refused: not in control ' + s.counters.not_holder + ', malformed ' + s.counters.malformed +
     ', oversized ' + s.counters.oversized + ', failed logins ' + s.counters.login_failed +
-    ', without login ' + s.counters.unauthenticated + '; commands sent ' + s.counters.commands;
+    ', without login ' + s.counters.unauthenticated + ', wrong mode ' + s.counters.wrong_mode + '; commands sent ' + s.counters.commands +
+    (R.unsent ? '; not sent (no connection) ' + R.unsent : '');
   $('log').textContent = s.log.join('\n');
 }
 function showReply(m) {
@@ -70,10 +157,29 @@ function showReply(m) {
   }
 }
 
+// ---- the drive controls follow the SA's mode ----
+const DRIVING_MODES = ['direct', 'shared', 'traded'];
+function setDrive(mode) {
+  const drives = DRIVING_MODES.includes(mode);
+  if (drives === R.drives && mode === R.driveMode) return;
+  R.drives = drives; R.driveMode = mode;
+  for (const b of document.querySelectorAll('.dir, .jog')) b.disabled = !drives;
+  $('drive-hint').textContent = drives ? '' :
+    'The direction buttons, keys, gamepad and joint jog are off: they drive in direct, shared or traded mode, and the Supervisory Agent is in ' +
+    (mode ? mode + ' mode' : 'an unknown mode (is it running?)') + '.';
+  if (!drives) { release(); stopJog(); }
+}
+function drivesOrSay() {
+  if (R.drives) return true;
+  say(false, 'not sent: ' + $('drive-hint').textContent);
+  return false;
+}
+
 // ---- base: hold to move ----
 let held = null; // {v, w, timer, el}
 function hold(v, w, el) {
   release(false);
+  if (!drivesOrSay()) return;
   const sp = +$('speed').value;
   const msg = { t: 'base', v: v * sp, w: w * sp };
   send(msg);
@@ -121,7 +227,7 @@ setInterval(() => {
   const dead = (gp.buttons[4] && gp.buttons[4].pressed) || (gp.buttons[6] && gp.buttons[6].pressed);
   const dz = (x) => Math.abs(x) < 0.12 ? 0 : Math.max(-1, Math.min(1, x));
   $('gamepad').textContent = gp.id.slice(0, 30) + (dead ? ': dead-man held' : ': hold L1 to drive');
-  if (dead) {
+  if (dead && R.drives) {
     padActive = true;
     const sp = +$('speed').value;
     send({ t: 'base', v: -dz(gp.axes[1] || 0) * sp, w: -dz(gp.axes[0] || 0) * sp });
@@ -129,7 +235,6 @@ setInterval(() => {
 }, 50);
 
 // ---- mode, e-stop ----
-function estop() { release(false); send({ t: 'estop' }); }
 $('estop').onclick = estop;
 $('reset').onclick = () => send({ t: 'reset' });
 $('mode').onchange = () => send({ t: 'mode', mode: $('mode').value });
@@ -137,6 +242,8 @@ $('take').onclick = () => send({ t: 'take' });
 $('release').onclick = () => send({ t: 'release' });
 
 // ---- arm ----
+let jog = null;
+function stopJog() { if (jog) { clearInterval(jog); jog = null; send({ t: 'stop', part: 'arm' }); } }
 const sliderTouched = [0, 0, 0, 0, 0, 0];
 function buildArm() {
   const c = R.config;
@@ -155,15 +262,13 @@ function buildArm() {
       send({ t: 'joints', q });
     });
   }
-  let jog = null;
   for (const b of document.querySelectorAll('.jog')) {
     b.addEventListener('pointerdown', () => {
+      if (!drivesOrSay()) return;
       const qd = [0, 0, 0, 0, 0, 0]; qd[+b.dataset.j] = 0.3 * +b.dataset.d;
       send({ t: 'jog', qd }); clearInterval(jog); jog = setInterval(() => send({ t: 'jog', qd }), 50);
     });
-    for (const ev of ['pointerup', 'pointercancel', 'pointerleave']) b.addEventListener(ev, () => {
-      if (jog) { clearInterval(jog); jog = null; send({ t: 'stop', part: 'arm' }); }
-    });
+    for (const ev of ['pointerup', 'pointercancel', 'pointerleave']) b.addEventListener(ev, stopJog);
   }
   const bars = $('joints');
   for (let j = 0; j < 6; j++) {
@@ -229,6 +334,10 @@ function drawOverlay(s) {
 // ---- drawing ----
 function draw(s) {
   const b = s.base, a = s.arm;
+  setDrive(s.sa ? s.sa.control : null);
+  const latched = (b && /estop/.test(b.flags)) || (a && /estop/.test(a.flags));
+  if (latched) showEstop('E-STOP latched (Reset releases it)', false);
+  else if (/latched/.test(R.estopStatus)) showEstop('', null);
   if (s.sa && s.sa.control) {
     $('sa-mode').textContent = 'mode ' + s.sa.control;
     // The selector shows the SA's mode (a refused switch does not stay selected).
