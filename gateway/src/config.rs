@@ -192,11 +192,17 @@ pub struct SiteConfig {
     pub window: f64,
     /// How the loop waits.
     pub poll: PollMode,
-    /// Sleep between empty polls in `Sleep` mode (s).
+    /// Sleep between empty polls in `Sleep` mode while frames flow out (s).
     pub idle: f64,
-    /// SCHED_FIFO priority of the gateway and of Zenoh's threads (0: the normal scheduler).
+    /// Sleep between empty polls in `Sleep` mode once nothing went out for
+    /// [`ACTIVE_WINDOW_NS`](crate::run::ACTIVE_WINDOW_NS) (s): an idle gateway wakes only
+    /// this often (and for the peer's frames and its own heartbeats).
+    pub idle_max: f64,
+    /// The gateway as an agent of the knowledge base (`agents.gateway`): its SCHED_FIFO
+    /// priority (for its loop and Zenoh's threads; `None`: the normal scheduler) and CPU.
     /// Below the operative loops': a loaded PC must not starve the link into a false loss.
-    pub priority: u8,
+    /// `poll.priority` in the site file overrides the knowledge base's (0: none).
+    pub agent: rt_core::config::AgentConfig,
     /// The bridged services.
     pub services: Vec<ServiceConfig>,
     /// Test knob: hold every frame received from the peer this long before handling it (s).
@@ -318,8 +324,9 @@ mod raw {
         pub mode: PollMode,
         #[serde(default = "idle")]
         pub idle_us: f64,
+        pub idle_max_us: Option<f64>,
         #[serde(default)]
-        pub priority: u8,
+        pub priority: Option<u8>,
     }
 
     fn idle() -> f64 {
@@ -331,7 +338,8 @@ mod raw {
             Self {
                 mode: PollMode::Sleep,
                 idle_us: idle(),
-                priority: 0,
+                idle_max_us: None,
+                priority: None,
             }
         }
     }
@@ -532,14 +540,41 @@ impl SiteConfig {
         }
         let window = c.range("link.window_ms", l.window_ms, 100.0, 600_000.0) * 1e-3;
         let idle = c.range("poll.idle_us", raw.poll.idle_us, 0.0, 100_000.0) * 1e-6;
-        if raw.poll.priority > 0 && raw.poll.mode == PollMode::Busy {
+        let idle_max = match raw.poll.idle_max_us {
+            Some(m) => {
+                let m = c.range("poll.idle_max_us", m, 0.0, 100_000.0) * 1e-6;
+                if m < idle {
+                    c.fail("poll.idle_max_us", "must not be below poll.idle_us");
+                }
+                m
+            }
+            None => idle,
+        };
+        if raw.poll.priority.is_some_and(|p| p > 0) && raw.poll.mode == PollMode::Busy {
             c.fail("poll.priority", "a busy gateway under SCHED_FIFO would starve every normal process of its CPU: use mode = \"sleep\"");
         }
-        if raw.poll.priority > 98 {
+        if raw.poll.priority.is_some_and(|p| p > 98) {
             c.fail(
                 "poll.priority",
-                format!("{} is out of range [0, 98]", raw.poll.priority),
+                format!("{} is out of range [0, 98]", raw.poll.priority.unwrap_or(0)),
             );
+        }
+        let mut agent = kb.agents.gateway.clone();
+        match raw.poll.priority {
+            Some(0) => {
+                agent.priority = None;
+                agent.priority_source = rt_core::config::PrioritySource::None;
+            }
+            Some(p) => {
+                agent.priority = Some(p);
+                agent.priority_source = rt_core::config::PrioritySource::Explicit;
+            }
+            // A busy gateway spins: never under SCHED_FIFO.
+            None if raw.poll.mode == PollMode::Busy => {
+                agent.priority = None;
+                agent.priority_source = rt_core::config::PrioritySource::None;
+            }
+            None => {}
         }
 
         let mut services: Vec<ServiceConfig> = Vec::new();
@@ -621,7 +656,8 @@ impl SiteConfig {
             window,
             poll: raw.poll.mode,
             idle,
-            priority: raw.poll.priority,
+            idle_max,
+            agent,
             services,
             inject_delay,
             clock_skew,

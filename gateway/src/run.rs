@@ -35,6 +35,11 @@ type Arrival = (u64, String, Vec<u8>);
 /// Samples waiting between Zenoh's receive thread and the loop (more are dropped, counted).
 pub const ARRIVAL_QUEUE: usize = 4096;
 
+/// Frames went out within this (ns): the gateway polls its iceoryx2 side every
+/// `poll.idle_us`; after it, every `poll.idle_max_us` (the peer's frames wake it at once
+/// either way, through Zenoh's callback).
+pub const ACTIVE_WINDOW_NS: u64 = 100_000_000;
+
 /// How often the gateway resends STOP while the link stays lost (ns).
 pub const STOP_REPEAT_NS: u64 = 1_000_000_000;
 
@@ -120,6 +125,7 @@ pub struct Gateway {
     next_heartbeat_ns: u64,
     next_status_ns: u64,
     next_peer_check_ns: u64,
+    last_out_ns: u64,
     denied_logged: u64,
     malformed_logged: u64,
     _node: iceoryx2::node::Node<services::Ipc>,
@@ -219,6 +225,7 @@ impl Gateway {
             next_heartbeat_ns: now,
             next_status_ns: now,
             next_peer_check_ns: now + ns(cfg.peer_timeout),
+            last_out_ns: now,
             denied_logged: 0,
             malformed_logged: 0,
             _node: node,
@@ -305,7 +312,11 @@ impl Gateway {
             };
             let z = &l.zenoh;
             let mut put = |b: &[u8]| !blind && z.put(b.to_vec()).wait().is_ok();
-            work += l.lane.poll(&mut ctx, &mut put);
+            let sent = l.lane.poll(&mut ctx, &mut put);
+            if sent > 0 {
+                self.last_out_ns = mono;
+            }
+            work += sent;
         }
         let hold = ns(self.cfg.inject_delay);
         while let Ok((t, key, bytes)) = self.arrivals.try_recv() {
@@ -342,11 +353,19 @@ impl Gateway {
         work
     }
 
-    /// Sleeps up to `poll.idle_us`, or until a frame held by the test delay is due; a
-    /// sample from the peer wakes it at once (the iceoryx2 side is polled at that rate).
+    /// Waits for the next thing to do: a sample from the peer (Zenoh's callback wakes it
+    /// at once), the next heartbeat, a frame held by the test delay, or the next look at
+    /// the iceoryx2 side: `poll.idle_us` while frames flow out, `poll.idle_max_us` once
+    /// none went out for [`ACTIVE_WINDOW_NS`] (an idle gateway sleeps).
     fn wait_idle(&mut self) {
-        let mut wait = ns(self.cfg.idle);
         let now = now_ns();
+        let active = now.saturating_sub(self.last_out_ns) < ACTIVE_WINDOW_NS;
+        let mut wait = ns(if active {
+            self.cfg.idle
+        } else {
+            self.cfg.idle_max
+        });
+        wait = wait.min(self.next_heartbeat_ns.saturating_sub(now));
         if let Some((due, _, _)) = self.held.front() {
             wait = wait.min(due.saturating_sub(now));
         }
@@ -593,24 +612,6 @@ impl Gateway {
     }
 }
 
-/// Puts this thread (and the threads it starts from now on) under SCHED_FIFO at `prio`;
-/// when refused, says so loudly and runs on under the normal scheduler.
-fn set_fifo(prio: u8) {
-    let param = libc::sched_param {
-        sched_priority: i32::from(prio),
-    };
-    // SAFETY: sched_setscheduler(0, ..) changes the calling thread's policy; param is valid.
-    let r = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
-    if r == 0 {
-        tracing::info!("gateway thread and Zenoh's threads under SCHED_FIFO {prio}");
-    } else {
-        tracing::warn!(
-            "SCHED_FIFO {prio} refused ({}): the gateway runs under the normal scheduler, and a loaded PC may starve the link into false losses",
-            std::io::Error::last_os_error()
-        );
-    }
-}
-
 /// Loads the site file, runs the gateway until Ctrl-C or SIGTERM.
 pub fn run_file(path: &std::path::Path) -> Result<()> {
     let cfg = SiteConfig::load(path)?;
@@ -622,10 +623,11 @@ pub fn run_file(path: &std::path::Path) -> Result<()> {
     unsafe {
         libc::prctl(libc::PR_SET_TIMERSLACK, 1_000u64);
     }
-    if cfg.priority > 0 {
-        set_fifo(cfg.priority);
-    }
-    // Zenoh's runtime threads start in open() and inherit this thread's policy.
+    // The gateway's loop waits on events (it never spins under SCHED_FIFO), and Zenoh's
+    // runtime threads, started in open(), inherit this thread's policy: the link keeps
+    // its heartbeats and frames flowing on a loaded PC. What they carry is bounded (the
+    // large frames are rate-capped), so they cannot take a CPU for themselves.
+    let _rt = rt_core::cycle::prepare_agent(&format!("gateway {}", cfg.side.name()), &cfg.agent);
     let mut gw = Gateway::open(cfg)?;
     let r = gw.run(&stop);
     gw.close();

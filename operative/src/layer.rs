@@ -21,6 +21,10 @@ use std::sync::atomic::AtomicBool;
 /// At most this many CAN frames are drained per cycle (the rest wait for the next one).
 pub const MAX_RX_PER_CYCLE: usize = 128;
 
+/// [`status::STALLED`] stays set this long after the loop resumed from a stall (1 s), so
+/// a status reader at a lower rate sees it.
+pub const STALL_HOLD_NS: u64 = 1_000_000_000;
+
 /// What every operative layer's io does, whatever the layer (see [`crate::io`]).
 pub trait LayerIo {
     /// The command frame of the layer.
@@ -198,6 +202,9 @@ pub struct LayerCore {
     pub requests: RequestTracker,
     lease_expired: bool,
     stop_now: bool,
+    last_cycle_ns: u64,
+    stall_pending: bool,
+    stalled_until_ns: u64,
     cycle: u64,
     values: CounterValues,
     shared: Arc<LayerCounters>,
@@ -215,6 +222,9 @@ impl LayerCore {
             requests: RequestTracker::new(sender, kb.safety.target_lease),
             lease_expired: false,
             stop_now: false,
+            last_cycle_ns: 0,
+            stall_pending: false,
+            stalled_until_ns: 0,
             cycle: 0,
             values: CounterValues::default(),
             shared: Arc::new(LayerCounters::default()),
@@ -434,9 +444,34 @@ impl LayerCore {
         self.stop_now = true;
     }
 
+    /// The start of every cycle, before its commands: a gap since the last cycle longer
+    /// than the command watchdog means the loop resumes from a stall (a host stall,
+    /// SIGSTOP, a starved CPU). Whatever was commanded before it was commanded for a robot
+    /// nobody has watched since, so the layer stops at once (the cards' own watchdog has
+    /// already cut the motors: no ramp from a stale speed), refuses every command sent
+    /// before now ([`CommandGate::resumed_after_stall`]) and ends its running target
+    /// ABORTED ([`Detail::Stalled`]) in this cycle's [`supervise`](Self::supervise). It
+    /// does not latch: a host stall of a few hundred ms should not need a reset, and a
+    /// fresh command from an operator who sees the robot now moves it again.
+    /// [`status::STALLED`] is set for [`STALL_HOLD_NS`] after.
+    pub fn begin_cycle(&mut self, now_ns: u64) {
+        let gap = now_ns.saturating_sub(self.last_cycle_ns);
+        if self.last_cycle_ns != 0 && gap > self.gate.watchdog_ns() {
+            self.gate.resumed_after_stall(now_ns);
+            self.stall_pending = true;
+            self.stop_now = true;
+            self.stalled_until_ns = now_ns.saturating_add(STALL_HOLD_NS);
+        }
+        self.last_cycle_ns = now_ns;
+    }
+
     /// Runs the command watchdog and the lease and deadline of the running target;
     /// returns true when the layer must stop now. `result` gives the report's result.
     pub fn supervise(&mut self, now_ns: u64, result: impl FnOnce() -> ([f64; 6], f64)) -> bool {
+        if std::mem::take(&mut self.stall_pending) && self.requests.is_active() {
+            self.end_target(now_ns, Outcome::Aborted, Detail::Stalled, result);
+            return true;
+        }
         let fired = self.gate.tick(now_ns);
         if fired {
             self.stop_now = true;
@@ -463,6 +498,9 @@ impl LayerCore {
         }
         if self.lease_expired {
             flags |= status::LEASE_EXPIRED;
+        }
+        if self.last_cycle_ns < self.stalled_until_ns {
+            flags |= status::STALLED;
         }
         flags
     }

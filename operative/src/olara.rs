@@ -136,6 +136,7 @@ impl Olara {
 
     /// One cycle at time `now_ns` (see the module documentation for the order).
     pub fn step(&mut self, now_ns: u64, bus: &mut impl CanBus, io: &mut impl ArmIo) {
+        self.core.begin_cycle(now_ns);
         self.receive(now_ns, bus);
         let cards_ok = cards_ok(&mut self.cards, now_ns);
         for _ in 0..COMMANDS_PER_CYCLE {

@@ -264,6 +264,7 @@ impl Olmra {
 
     /// One cycle at time `now_ns` (see the module documentation for the order).
     pub fn step(&mut self, now_ns: u64, bus: &mut impl CanBus, io: &mut impl BaseIo) {
+        self.core.begin_cycle(now_ns);
         self.receive(now_ns, bus);
         let (pose, laser_cfg, laser) = (self.odometry.pose(), &self.p.laser, &mut self.laser);
         io.newest_laser(|scan| {

@@ -481,6 +481,57 @@ impl StatusPublisher {
     }
 }
 
+/// Follows the loop's stalls for the log: one line when a stall is seen going on, one
+/// when the loop resumes, with the gap.
+struct StallLog {
+    agent: &'static str,
+    seen: u64,
+    stalled: bool,
+}
+
+impl StallLog {
+    fn new(agent: &'static str) -> Self {
+        Self {
+            agent,
+            seen: 0,
+            stalled: false,
+        }
+    }
+
+    /// Logs what changed since the last call; true when something did.
+    fn changed(&mut self, stats: &CycleStats) -> bool {
+        let mut changed = false;
+        if let Some(gap) = stats.stalled_now(now_ns()) {
+            if !self.stalled {
+                self.stalled = true;
+                changed = true;
+                tracing::error!(
+                    "{} LOOP STALLED: no cycle for {:.0} ms ({} periods of {:.1} ms)",
+                    self.agent,
+                    gap as f64 * 1e-6,
+                    gap / stats.period_ns().max(1),
+                    stats.period_ns() as f64 * 1e-6
+                );
+            }
+        } else if self.stalled {
+            self.stalled = false;
+            changed = true;
+        }
+        let (n, gap, _) = stats.stalls();
+        if n != self.seen {
+            self.seen = n;
+            changed = true;
+            tracing::warn!(
+                "{} loop resumed after a stall of {:.0} ms ({} stalls since start); a stall longer than the command watchdog stops the layer, which then takes only commands sent after it resumed",
+                self.agent,
+                gap as f64 * 1e-6,
+                n
+            );
+        }
+        changed
+    }
+}
+
 /// Interval of the `AgentStatus` publication.
 pub const STATUS_INTERVAL: Duration = Duration::from_secs(1);
 
@@ -571,11 +622,14 @@ fn execute_layer<L: FromKnowledgeBase>(
     .map_err(RunError::Spawn)?;
 
     let mut next = Instant::now() + STATUS_INTERVAL;
+    let mut stalls = StallLog::new(role.agent_name());
     while !stop.load(Ordering::Acquire) && !handle.is_finished() {
         std::thread::sleep(Duration::from_millis(20));
-        if Instant::now() >= next {
+        // A stall that begins or ends is published at once (and logged), not at the
+        // next second: the SA counts the layer unhealthy while it lasts.
+        if Instant::now() >= next || stalls.changed(&stats) {
             status.publish();
-            next += STATUS_INTERVAL;
+            next = Instant::now() + STATUS_INTERVAL;
         }
     }
     stop.store(true, Ordering::Release);

@@ -63,6 +63,9 @@ pub enum Rejection {
     /// The trajectory generator found no profile to the target.
     #[error("no profile to the target")]
     NoProfile,
+    /// The command was sent before the loop resumed from a stall longer than the watchdog.
+    #[error("the command was sent before the loop resumed from a stall")]
+    BeforeStall,
 }
 
 impl Rejection {
@@ -77,6 +80,7 @@ impl Rejection {
             Rejection::EstopLatched => Detail::EstopLatched,
             Rejection::CardNotReady => Detail::CardNotReady,
             Rejection::NoProfile => Detail::NoProfile,
+            Rejection::BeforeStall => Detail::Stalled,
         }
     }
 }
@@ -156,6 +160,7 @@ pub struct CommandGate {
     watchdog_ns: u64,
     watchdog_deadline_ns: Option<u64>,
     max_age_ns: u64,
+    fresh_after_ns: u64,
     seq: SeqFilter,
     rejected: u64,
     last_cmd_seq: u64,
@@ -172,6 +177,7 @@ impl CommandGate {
             watchdog_ns: secs_to_ns(command_watchdog_s),
             watchdog_deadline_ns: None,
             max_age_ns: secs_to_ns(command_max_age_s),
+            fresh_after_ns: 0,
             seq: SeqFilter::default(),
             rejected: 0,
             last_cmd_seq: 0,
@@ -232,6 +238,9 @@ impl CommandGate {
         cards_ready: bool,
     ) -> Result<(), Rejection> {
         check_freshness(now_ns, header.stamp_ns, self.max_age_ns)?;
+        if is_motion && header.stamp_ns < self.fresh_after_ns {
+            return Err(Rejection::BeforeStall);
+        }
         if self.seq.is_repeat(header) {
             return Err(Rejection::Repeated);
         }
@@ -304,6 +313,21 @@ impl CommandGate {
             self.mode = Mode::Stopped;
         }
         self.watchdog_deadline_ns = None;
+    }
+
+    /// The loop resumed at `now_ns` from a stall longer than the command watchdog: a moving
+    /// mode becomes STOPPED (the layer ramps to a stop), and every command stamped before
+    /// `now_ns` is refused ([`Rejection::BeforeStall`]): what an operator sent before or
+    /// during the stall was sent without seeing the robot since, so only a command sent
+    /// after the loop runs again moves it. The e-stop, if latched, stays latched.
+    pub fn resumed_after_stall(&mut self, now_ns: u64) {
+        self.force_stop();
+        self.fresh_after_ns = now_ns;
+    }
+
+    /// The command watchdog (ns).
+    pub fn watchdog_ns(&self) -> u64 {
+        self.watchdog_ns
     }
 
     /// Runs the command watchdog; returns true in the cycle it fires (mode STOPPED,

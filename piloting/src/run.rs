@@ -50,9 +50,11 @@ pub struct Cli {
     pub map: Option<String>,
 }
 
-/// Runs one agent until `stop`, stepping every [`STEP`] at absolute times.
+/// Runs one agent until `stop` under its realtime priority (`agents.<name>`), stepping
+/// at its `rate_hz` (the shipped 100 Hz is [`STEP`]) at absolute times.
 fn run_agent<A>(
     name: &str,
+    cfg: &rt_core::config::AgentConfig,
     open: impl FnOnce(&iceoryx2::node::Node<rt_core::services::Ipc>) -> anyhow::Result<A>,
     mut step: impl FnMut(&mut A),
     shutdown: impl FnOnce(&mut A),
@@ -60,8 +62,10 @@ fn run_agent<A>(
 ) -> anyhow::Result<()> {
     let node = rt_core::services::node(&format!("{name}-{}", std::process::id()))?;
     let mut agent = open(&node)?;
+    let _rt = rt_core::cycle::prepare_agent(&name.to_uppercase(), cfg);
     tracing::info!("{name} running");
-    rt_core::requests::step_until(&mut agent, STEP, &mut step, stop);
+    let period = Duration::from_nanos(cfg.period_ns());
+    rt_core::requests::step_until(&mut agent, period, &mut step, stop);
     shutdown(&mut agent);
     Ok(())
 }
@@ -109,6 +113,7 @@ pub fn main_with_args(args: Vec<OsString>) -> anyhow::Result<()> {
         move || {
             run_agent(
                 "plmra",
+                &kb.agents.plmra,
                 |n| {
                     let mut p = Plmra::open(n, &kb)?;
                     if let Some(m) = map {
@@ -127,6 +132,7 @@ pub fn main_with_args(args: Vec<OsString>) -> anyhow::Result<()> {
         move || {
             run_agent(
                 "plara",
+                &kb.agents.plara,
                 |n| Plara::open(n, &kb),
                 Plara::step,
                 Plara::shutdown,

@@ -8,9 +8,11 @@
 //! launcher dies (`PR_SET_PDEATHSIG`), and iceoryx2 cleans up after any SIGKILLed process
 //! when the next one starts, so a restart never needs manual clean-up.
 
+use crate::liveness::{self, Beat, Heartbeats, Liveness};
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use rt_core::config::KnowledgeBase;
+use rt_core::config::RestartPolicy;
 use rt_core::frames::{Report, Request, request_option};
 use rt_core::odometry::Pose2;
 use rt_core::requests::{ArmCmdKind, BaseCmdKind, FrameRef, Outcome, RequestKind};
@@ -578,15 +580,45 @@ fn print_status(c: &mut Console) {
     }
 }
 
-/// A child process of the launcher, terminated when dropped.
+/// A child process of the launcher, terminated when dropped: its name, the knowledge
+/// base's name for its restart policy, how it was started (to restart it the same way),
+/// its heartbeat and its restarts.
 struct ChildProc {
     name: &'static str,
+    key: &'static str,
+    args: Vec<String>,
+    site: Option<&'static str>,
+    beat: Beat,
     child: Child,
+    started: Instant,
+    restarts: u32,
+    hung: Option<Instant>,
 }
 
 impl ChildProc {
     /// Starts a child in an iceoryx2 domain (`ROBUTER_SITE`), or the launcher's own.
-    fn spawn_in(name: &'static str, args: &[String], site: Option<&str>) -> Result<Self> {
+    fn spawn_in(
+        name: &'static str,
+        key: &'static str,
+        beat: Beat,
+        args: &[String],
+        site: Option<&'static str>,
+    ) -> Result<Self> {
+        let child = Self::start(name, args, site)?;
+        Ok(Self {
+            name,
+            key,
+            args: args.to_vec(),
+            site,
+            beat,
+            child,
+            started: Instant::now(),
+            restarts: 0,
+            hung: None,
+        })
+    }
+
+    fn start(name: &str, args: &[String], site: Option<&str>) -> Result<Child> {
         let exe = std::env::current_exe().context("locating the robot binary")?;
         let mut cmd = Command::new(exe);
         cmd.args(args);
@@ -600,16 +632,26 @@ impl ChildProc {
                 Ok(())
             });
         }
-        let child = cmd.spawn().with_context(|| format!("starting {name}"))?;
-        Ok(Self { name, child })
+        cmd.spawn().with_context(|| format!("starting {name}"))
+    }
+
+    /// Starts the child again with the same arguments (so the same robot and agent id).
+    fn restart(&mut self) -> Result<()> {
+        self.child = Self::start(self.name, &self.args, self.site)?;
+        self.started = Instant::now();
+        self.restarts += 1;
+        self.hung = None;
+        Ok(())
     }
 
     fn terminate(&mut self) {
         if let Ok(Some(_)) = self.child.try_wait() {
             return;
         }
+        // A stopped child (SIGSTOP) cannot act on SIGTERM: continue it first.
         // SAFETY: plain kill(2) on our own child's pid.
         unsafe {
+            libc::kill(self.child.id() as i32, libc::SIGCONT);
             libc::kill(self.child.id() as i32, libc::SIGTERM);
         }
         let start = Instant::now();
@@ -628,6 +670,191 @@ impl ChildProc {
 impl Drop for ChildProc {
     fn drop(&mut self) {
         self.terminate();
+    }
+}
+
+/// A child that has not published its first heartbeat this long after its (re)start is
+/// reported hung.
+const START_GRACE: Duration = Duration::from_secs(20);
+
+/// While a child is hung, or until base and arm show the e-stop latched after a fault, the
+/// launcher sends ESTOP this often: the newest one is always fresh when a stopped layer
+/// resumes, so it latches in the layer's first cycle.
+const ESTOP_REPEAT: Duration = Duration::from_millis(20);
+
+/// The launcher's watch over its children: liveness, exits and restarts, and the e-stop it
+/// holds after a fault.
+struct Watch {
+    hb: Heartbeats,
+    timeout: Duration,
+    /// Since when (CLOCK_MONOTONIC ns) a fault asks for a latched e-stop, until both layers
+    /// show it latched in a state stamped after it.
+    estop_since: Option<u64>,
+    last_estop: Instant,
+}
+
+impl Watch {
+    fn open(robot: &str, kb: &KnowledgeBase) -> Result<Self> {
+        Ok(Self {
+            hb: Heartbeats::open(robot)?,
+            timeout: Duration::from_secs_f64(kb.launcher.heartbeat_timeout),
+            estop_since: None,
+            last_estop: Instant::now(),
+        })
+    }
+
+    /// A fault: base and arm get a latched e-stop from now on.
+    fn fault(&mut self, c: &mut Console) {
+        if self.estop_since.is_none() {
+            self.estop_since = Some(rt_core::cycle::now_ns());
+        }
+        self.send_estop(c);
+    }
+
+    fn send_estop(&mut self, c: &mut Console) {
+        let _ = c.send_base(BaseCmdKind::Estop.code());
+        let _ = c.send_arm(ArmCmdKind::Estop.code());
+        self.last_estop = Instant::now();
+    }
+
+    /// One look at every child: heartbeats, exits (restarted as their policy says).
+    /// Returns an error when the robot must stop (an exit the policy does not restart).
+    fn check(
+        &mut self,
+        kb: &KnowledgeBase,
+        children: &mut Vec<ChildProc>,
+        c: &mut Console,
+    ) -> Result<()> {
+        let now = Instant::now();
+        self.hb.poll(now);
+        c.poll();
+        let mut outcome = Ok(());
+        let mut any_hung = false;
+        let mut i = 0;
+        while i < children.len() {
+            let ch = &mut children[i];
+            match ch.child.try_wait() {
+                Ok(Some(code)) => {
+                    let web = ch.name == WEB_CONSOLE;
+                    let failed = !code.success();
+                    let policy = kb.launcher.policy(ch.key);
+                    let restart = match policy {
+                        RestartPolicy::OnFailure { limit } if failed => ch.restarts < limit,
+                        _ => false,
+                    };
+                    if !web || failed {
+                        // A process of the robot is gone: stop it safely first.
+                        self.fault(c);
+                    }
+                    if restart {
+                        let limit = match policy {
+                            RestartPolicy::OnFailure { limit } => limit,
+                            RestartPolicy::Never => 0,
+                        };
+                        if ch.key == "olmra"
+                            && let Some(b) = &c.last_base
+                        {
+                            // The odometry goes on from where the base was, not from the
+                            // world's start.
+                            set_initial_pose(&mut ch.args, b.x, b.y, b.theta);
+                        }
+                        println!(
+                            "LAUNCHER: {} exited ({code}); e-stop latched on base and arm; restarting it ({} of {limit}, same arguments and agent id)",
+                            ch.name,
+                            ch.restarts + 1
+                        );
+                        if let Err(e) = ch.restart() {
+                            outcome = Err(e);
+                        }
+                        self.hb.forget(ch.beat);
+                    } else if web && !failed {
+                        // The web console is the operator's window, not part of the robot:
+                        // without it the robot runs on, with the shell console.
+                        println!("the web console exited ({code}); the robot runs on without it");
+                        children.remove(i);
+                        continue;
+                    } else {
+                        let why = match policy {
+                            RestartPolicy::Never => "its restart policy is never".to_string(),
+                            RestartPolicy::OnFailure { limit } if failed => {
+                                format!("it was restarted {limit} times already")
+                            }
+                            RestartPolicy::OnFailure { .. } => "it exited cleanly".to_string(),
+                        };
+                        println!(
+                            "LAUNCHER: {} exited ({code}); {why}: stopping the robot",
+                            ch.name
+                        );
+                        outcome = Err(anyhow::anyhow!("{} exited ({code})", ch.name));
+                    }
+                }
+                Ok(None) => {
+                    match liveness::judge(
+                        &self.hb,
+                        ch.beat,
+                        ch.started,
+                        now,
+                        self.timeout,
+                        START_GRACE,
+                    ) {
+                        Liveness::Hung(age) => {
+                            any_hung = true;
+                            if ch.hung.is_none() {
+                                ch.hung = Some(now);
+                                self.fault(c);
+                                println!(
+                                    "LIVENESS: {} is HUNG: no {} for {:.0} ms (stopped, hung or starved); e-stop latched on base and arm: nothing moves until `robot reset`",
+                                    ch.name,
+                                    ch.beat.services(),
+                                    age.as_secs_f64() * 1e3
+                                );
+                            }
+                        }
+                        Liveness::Alive => {
+                            if let Some(t) = ch.hung.take() {
+                                println!(
+                                    "LIVENESS: {} publishes again after {:.1} s; the e-stop stays latched (`robot reset` when safe)",
+                                    ch.name,
+                                    now.duration_since(t).as_secs_f64()
+                                );
+                            }
+                        }
+                        Liveness::Starting => {}
+                    }
+                }
+                Err(e) => outcome = Err(anyhow::anyhow!("watching {}: {e}", ch.name)),
+            }
+            i += 1;
+        }
+        if let Some(since) = self.estop_since {
+            let latched = |flags: u32, stamp: u64| {
+                flags & rt_core::frames::status::ESTOP_LATCHED != 0 && stamp >= since
+            };
+            let base = c
+                .last_base
+                .is_some_and(|s| latched(s.flags, s.header.stamp_ns));
+            let arm = c
+                .last_arm
+                .is_some_and(|s| latched(s.flags, s.header.stamp_ns));
+            if !any_hung && base && arm {
+                self.estop_since = None;
+                println!("LAUNCHER: e-stop latched on base and arm (robot reset to release)");
+            } else if self.last_estop.elapsed() >= ESTOP_REPEAT {
+                self.send_estop(c);
+            }
+        }
+        outcome
+    }
+}
+
+/// Replaces the `--initial-pose X Y θ°` of an `operative base` command line.
+fn set_initial_pose(args: &mut [String], x: f64, y: f64, theta: f64) {
+    if let Some(i) = args.iter().position(|a| a == "--initial-pose")
+        && args.len() > i + 3
+    {
+        args[i + 1] = format!("{x}");
+        args[i + 2] = format!("{y}");
+        args[i + 3] = format!("{}", theta.to_degrees());
     }
 }
 
@@ -734,20 +961,60 @@ fn sim(
                 f.display().to_string(),
             ]
         };
-        children.push(ChildProc::spawn_in("on-board gateway", &gw(&on), onboard)?);
+        // The on-board gateway's heartbeat, seen off-board, is the state it carries; the
+        // off-board one's is its link status.
+        children.push(ChildProc::spawn_in(
+            "on-board gateway",
+            "gateway",
+            Beat::BaseState,
+            &gw(&on),
+            onboard,
+        )?);
         children.push(ChildProc::spawn_in(
             "off-board gateway",
+            "gateway",
+            Beat::Link,
             &gw(&off),
             offboard,
         )?);
         site_dir = Some(dir);
     }
     let stop = stop_flag()?;
-    children.push(ChildProc::spawn_in("sim-plant", &plant_args, onboard)?);
-    children.push(ChildProc::spawn_in("operative base", &base_args, onboard)?);
-    children.push(ChildProc::spawn_in("operative arm", &arm_args, onboard)?);
-    children.push(ChildProc::spawn_in("piloting", &piloting_args, offboard)?);
-    children.push(ChildProc::spawn_in("supervisor", &sa_args, offboard)?);
+    children.push(ChildProc::spawn_in(
+        "sim-plant",
+        "sim_plant",
+        Beat::Truth,
+        &plant_args,
+        onboard,
+    )?);
+    children.push(ChildProc::spawn_in(
+        "operative base",
+        "olmra",
+        Beat::BaseState,
+        &base_args,
+        onboard,
+    )?);
+    children.push(ChildProc::spawn_in(
+        "operative arm",
+        "olara",
+        Beat::ArmState,
+        &arm_args,
+        onboard,
+    )?);
+    children.push(ChildProc::spawn_in(
+        "piloting",
+        "piloting",
+        Beat::Piloting,
+        &piloting_args,
+        offboard,
+    )?);
+    children.push(ChildProc::spawn_in(
+        "supervisor",
+        "sa",
+        Beat::Sa,
+        &sa_args,
+        offboard,
+    )?);
     if let Some((addr, operators)) = &web {
         // Its own process, off-board: a slow page never stalls the SA's loop.
         let mut web_args = vec![
@@ -762,7 +1029,13 @@ fn sim(
             web_args.extend(["--operators".into(), f.display().to_string()]);
         }
         web_args.extend(common.iter().cloned());
-        children.push(ChildProc::spawn_in(WEB_CONSOLE, &web_args, offboard)?);
+        children.push(ChildProc::spawn_in(
+            WEB_CONSOLE,
+            "web",
+            Beat::Web,
+            &web_args,
+            offboard,
+        )?);
         println!("the operator's web console: http://{addr}/");
     }
 
@@ -789,28 +1062,44 @@ fn sim(
         stop.load(Ordering::Relaxed) || duration.is_some_and(|d| began.elapsed().as_secs_f64() > d)
     };
     let mut result = Ok(());
-    if let Some(m) = &mission {
-        result = supervisor::cli::run_mission(robot, m);
-        if result.is_ok() {
-            println!("mission over; showing live status (Ctrl-C stops)");
-        }
-    }
+    // The mission runs on its own thread so that the children are watched all along.
+    let mut mission_thread = mission.map(|m| {
+        let robot = robot.to_string();
+        std::thread::spawn(move || supervisor::cli::run_mission(&robot, &m))
+    });
+    let mut watch = Watch::open(robot, kb)?;
+    println!(
+        "liveness: every child's heartbeat watched (hung after {:.0} ms: e-stop latched); restarts: {}",
+        kb.launcher.heartbeat_timeout * 1e3,
+        rt_core::config::LauncherConfig::CHILDREN
+            .iter()
+            .map(|n| match kb.launcher.policy(n) {
+                RestartPolicy::Never => format!("{n} never"),
+                RestartPolicy::OnFailure { limit } => format!("{n} on failure (≤ {limit})"),
+            })
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
     let mut last = Instant::now();
-    while !over(&stop) {
-        children.retain_mut(|ch| match ch.child.try_wait() {
-            // The web console is the operator's window, not part of the robot: without it
-            // (its port taken, say) the robot runs on, with the shell console.
-            Ok(Some(code)) if ch.name == WEB_CONSOLE => {
-                println!("the web console exited ({code}); the robot runs on without it");
-                false
+    // `--duration` counts once the mission is over (as when it ran before the loop).
+    while !stop.load(Ordering::Relaxed) && (mission_thread.is_some() || !over(&stop)) {
+        if let Err(e) = watch.check(kb, &mut children, &mut c) {
+            result = Err(e);
+            stop.store(true, Ordering::Relaxed);
+            break;
+        }
+        if mission_thread.as_ref().is_some_and(|t| t.is_finished())
+            && let Some(t) = mission_thread.take()
+        {
+            let r = t
+                .join()
+                .unwrap_or_else(|_| Err(anyhow::anyhow!("the mission thread panicked")));
+            if r.is_ok() {
+                println!("mission over; showing live status (Ctrl-C stops)");
+            } else {
+                result = r;
             }
-            Ok(Some(code)) => {
-                result = Err(anyhow::anyhow!("{} exited ({code})", ch.name));
-                stop.store(true, Ordering::Relaxed);
-                true
-            }
-            _ => true,
-        });
+        }
         if last.elapsed() > Duration::from_secs(1) {
             print_status(&mut c);
             if let Some((_, sub)) = &link
@@ -820,7 +1109,7 @@ fn sim(
             }
             last = Instant::now();
         }
-        std::thread::sleep(Duration::from_millis(50));
+        std::thread::sleep(ESTOP_REPEAT);
     }
     println!("stopping");
     for ch in children.iter_mut().rev() {

@@ -6,4 +6,5 @@
 #![warn(missing_docs)]
 
 pub mod launcher;
+pub mod liveness;
 pub mod two_sites;

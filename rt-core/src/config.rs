@@ -86,7 +86,9 @@ pub enum PrioritySource {
     /// Given in the knowledge base.
     Explicit,
     /// Rate-monotonic: `realtime.top_priority` for the faster operative loop, one less for
-    /// the slower (so the two loops can share one core).
+    /// the slower (so the two loops can share one core); for the other agents with a
+    /// deadline, `realtime.agents_top_priority` for the fastest step rate, one less for
+    /// each slower rate (see [`Agents::deadline_agents`]).
     RateMonotonic,
 }
 
@@ -112,6 +114,78 @@ pub struct Agents {
     pub olara: AgentConfig,
     /// The simulated plant.
     pub sim_plant: AgentConfig,
+    /// The gateway of a site (`gateway run`, one per site): its loop and Zenoh's threads.
+    pub gateway: AgentConfig,
+    /// The web console's bridge thread (`supervisor web`): orders, leases, snapshots.
+    pub web: AgentConfig,
+}
+
+impl Agents {
+    /// The agents with a deadline that are not operative loops, by knowledge-base name:
+    /// they all get a SCHED_FIFO priority below the loops' (rate-monotonic by default).
+    pub fn deadline_agents(&self) -> [(&'static str, &AgentConfig); 5] {
+        [
+            ("sa", &self.sa),
+            ("plmra", &self.plmra),
+            ("plara", &self.plara),
+            ("gateway", &self.gateway),
+            ("web", &self.web),
+        ]
+    }
+}
+
+/// What the launcher (`robot sim`) does when one of its children exits with a failure.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RestartPolicy {
+    /// Never restart: the robot is stopped and every process with it.
+    Never,
+    /// Restart after an exit with an error or a signal, at most `limit` times; a clean
+    /// exit (code 0) still stops everything.
+    OnFailure {
+        /// Restarts allowed over the launcher's life.
+        limit: u32,
+    },
+}
+
+/// `[launcher]`: how `robot sim` watches its children (liveness and restarts).
+#[derive(Debug, Clone, PartialEq)]
+pub struct LauncherConfig {
+    /// A child whose heartbeat (its status or state frames) is older than this is reported
+    /// hung and the robot is e-stopped (s).
+    pub heartbeat_timeout: f64,
+    /// Restart policy of each child, by name: `sim_plant`, `olmra`, `olara`, `piloting`,
+    /// `sa`, `web`, `gateway`.
+    pub restart: Vec<(String, RestartPolicy)>,
+}
+
+impl LauncherConfig {
+    /// The names a restart policy may be given for.
+    pub const CHILDREN: [&'static str; 7] = [
+        "sim_plant",
+        "olmra",
+        "olara",
+        "piloting",
+        "sa",
+        "web",
+        "gateway",
+    ];
+
+    /// The policy of child `name` (`Never` when the file gives none).
+    pub fn policy(&self, name: &str) -> RestartPolicy {
+        self.restart
+            .iter()
+            .find(|(n, _)| n == name)
+            .map_or(RestartPolicy::Never, |(_, p)| *p)
+    }
+}
+
+impl Default for LauncherConfig {
+    fn default() -> Self {
+        Self {
+            heartbeat_timeout: 0.5,
+            restart: Vec::new(),
+        }
+    }
 }
 
 /// The CAN bus of the robot.
@@ -339,6 +413,8 @@ pub struct KnowledgeBase {
     pub navigation: NavigationParams,
     /// The eye-in-hand camera and the capture positions.
     pub camera: CameraConfig,
+    /// How the launcher watches its children.
+    pub launcher: LauncherConfig,
 }
 
 impl KnowledgeBase {
@@ -480,6 +556,84 @@ mod raw {
         safety: Safety,
         navigation: Navigation,
         camera: Camera,
+        launcher: Option<Launcher>,
+    }
+
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Launcher {
+        heartbeat_timeout_ms: f64,
+        #[serde(default)]
+        restart: std::collections::BTreeMap<String, Restart>,
+    }
+
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Restart {
+        policy: String,
+        limit: Option<u32>,
+    }
+
+    fn launcher(v: &mut Validator<'_>, l: Option<Launcher>) -> super::LauncherConfig {
+        let Some(l) = l else {
+            return super::LauncherConfig::default();
+        };
+        let heartbeat_timeout = v.range(
+            "launcher.heartbeat_timeout_ms",
+            l.heartbeat_timeout_ms,
+            50.0,
+            10_000.0,
+        ) * 1e-3;
+        let mut restart = Vec::new();
+        for (name, r) in l.restart {
+            let key = format!("launcher.restart.{name}");
+            if !super::LauncherConfig::CHILDREN.contains(&name.as_str()) {
+                v.fail(
+                    &key,
+                    format!(
+                        "not a child of the launcher (one of {})",
+                        super::LauncherConfig::CHILDREN.join(", ")
+                    ),
+                );
+                continue;
+            }
+            let p = match (r.policy.as_str(), r.limit) {
+                ("never", None) => super::RestartPolicy::Never,
+                ("on_failure", Some(limit)) if (1..=100).contains(&limit) => {
+                    super::RestartPolicy::OnFailure { limit }
+                }
+                ("on_failure", Some(limit)) => {
+                    v.fail(
+                        format!("{key}.limit"),
+                        format!("{limit} is out of range [1, 100]"),
+                    );
+                    continue;
+                }
+                ("on_failure", None) => {
+                    v.fail(format!("{key}.limit"), "missing: how many restarts at most");
+                    continue;
+                }
+                ("never", Some(_)) => {
+                    v.fail(
+                        format!("{key}.limit"),
+                        "a limit needs policy = \"on_failure\"",
+                    );
+                    continue;
+                }
+                (other, _) => {
+                    v.fail(
+                        format!("{key}.policy"),
+                        format!("`{other}`: expected \"never\" or \"on_failure\""),
+                    );
+                    continue;
+                }
+            };
+            restart.push((name, p));
+        }
+        super::LauncherConfig {
+            heartbeat_timeout,
+            restart,
+        }
     }
 
     #[derive(Deserialize)]
@@ -493,6 +647,7 @@ mod raw {
     #[serde(deny_unknown_fields)]
     struct Realtime {
         top_priority: u8,
+        agents_top_priority: Option<u8>,
     }
 
     #[derive(Deserialize)]
@@ -515,6 +670,8 @@ mod raw {
         olmra: Agent,
         olara: Agent,
         sim_plant: Agent,
+        gateway: Option<Agent>,
+        web: Option<Agent>,
     }
 
     #[derive(Deserialize)]
@@ -692,6 +849,19 @@ mod raw {
         }
     }
 
+    /// An agent the file does not describe: its default id and host, a 100 Hz step.
+    fn default_agent(id: u32, host: Host) -> AgentConfig {
+        AgentConfig {
+            id,
+            host,
+            rate_hz: Some(100.0),
+            priority: None,
+            priority_source: super::PrioritySource::None,
+            cpu: None,
+            budget_ns: None,
+        }
+    }
+
     /// Rate-monotonic priorities for the operative loops the file gives none: the faster
     /// loop gets `top`, the slower `top − 1` (equal rates: both `top`).
     fn rate_monotonic(olmra: &mut AgentConfig, olara: &mut AgentConfig, top: u8) {
@@ -708,6 +878,54 @@ mod raw {
             if a.priority.is_none() {
                 a.priority = Some(p);
                 a.priority_source = super::PrioritySource::RateMonotonic;
+            }
+        }
+    }
+
+    /// Rate-monotonic priorities for the agents with a deadline that the file gives none:
+    /// `top` for the fastest step rate, one less for each slower distinct rate (equal rates
+    /// share a priority). Every priority, given or derived, must lie below `loops_lowest`
+    /// (the slower operative loop's), so no agent can preempt a loop.
+    fn agents_rate_monotonic(
+        v: &mut Validator<'_>,
+        agents: &mut super::Agents,
+        top: u8,
+        loops_lowest: u8,
+    ) {
+        let mut rates: Vec<f64> = agents
+            .deadline_agents()
+            .iter()
+            .filter(|(_, a)| a.priority.is_none())
+            .map(|(_, a)| a.rate_hz.unwrap_or(1.0))
+            .collect();
+        rates.sort_by(|a, b| b.total_cmp(a));
+        rates.dedup();
+        let names = ["sa", "plmra", "plara", "gateway", "web"];
+        let slots = [
+            &mut agents.sa,
+            &mut agents.plmra,
+            &mut agents.plara,
+            &mut agents.gateway,
+            &mut agents.web,
+        ];
+        for (name, a) in names.iter().zip(slots) {
+            if a.priority.is_none() {
+                let rank = rates
+                    .iter()
+                    .position(|r| *r == a.rate_hz.unwrap_or(1.0))
+                    .unwrap_or(0);
+                a.priority = Some(top.saturating_sub(rank as u8).max(1));
+                a.priority_source = super::PrioritySource::RateMonotonic;
+            }
+            if let Some(p) = a.priority
+                && p >= loops_lowest
+            {
+                v.fail(
+                    format!("agents.{name}.priority"),
+                    format!(
+                        "{p} is not below the operative loops' priorities (the lower is {loops_lowest}): an agent must never preempt a loop"
+                    ),
+                );
             }
         }
     }
@@ -818,8 +1036,16 @@ mod raw {
                 olmra: agent(v, "olmra", a.olmra, true),
                 olara: agent(v, "olara", a.olara, true),
                 sim_plant: agent(v, "sim_plant", a.sim_plant, true),
+                gateway: match a.gateway {
+                    Some(g) => agent(v, "gateway", g, false),
+                    None => default_agent(crate::frames::agent::GATEWAY, Host::Onboard),
+                },
+                web: match a.web {
+                    Some(w) => agent(v, "web", w, false),
+                    None => default_agent(crate::frames::agent::CONSOLE, Host::Offboard),
+                },
             };
-            let top = self.realtime.map_or(80, |r| r.top_priority);
+            let top = self.realtime.as_ref().map_or(80, |r| r.top_priority);
             if !(2..=99).contains(&top) {
                 v.fail(
                     "realtime.top_priority",
@@ -827,6 +1053,24 @@ mod raw {
                 );
             }
             rate_monotonic(&mut agents.olmra, &mut agents.olara, top.clamp(2, 99));
+            let loops_lowest = agents
+                .olmra
+                .priority
+                .unwrap_or(top)
+                .min(agents.olara.priority.unwrap_or(top));
+            let agents_top = self
+                .realtime
+                .as_ref()
+                .and_then(|r| r.agents_top_priority)
+                .unwrap_or(loops_lowest.saturating_sub(19).max(1));
+            if !(1..loops_lowest).contains(&agents_top) {
+                v.fail(
+                    "realtime.agents_top_priority",
+                    format!("{agents_top} is not a SCHED_FIFO priority below the operative loops' ({loops_lowest})"),
+                );
+            }
+            agents_rate_monotonic(v, &mut agents, agents_top.clamp(1, 98), loops_lowest);
+            let launcher_cfg = launcher(v, self.launcher);
             let ids = [
                 agents.sa.id,
                 agents.plmra.id,
@@ -1148,6 +1392,7 @@ mod raw {
                 safety,
                 navigation,
                 camera,
+                launcher: launcher_cfg,
             }
         }
     }
@@ -1207,6 +1452,89 @@ mod tests {
         assert_eq!(parse(&text).unwrap_err().key, "agents.olmra.priority");
         let text = EMBEDDED_ROBUTER.replace("budget_us = 250", "budget_us = -1");
         assert_eq!(parse(&text).unwrap_err().key, "agents.olmra.budget_us");
+    }
+
+    #[test]
+    fn agents_with_a_deadline_get_rate_monotonic_priorities_below_the_loops() {
+        let kb = KnowledgeBase::embedded();
+        let a = &kb.agents;
+        assert_eq!((a.gateway.priority, a.web.priority), (Some(60), Some(60)));
+        assert_eq!(
+            (a.sa.priority, a.plmra.priority, a.plara.priority),
+            (Some(59), Some(59), Some(59))
+        );
+        assert_eq!(a.plmra.priority_source, PrioritySource::RateMonotonic);
+        for (name, ag) in a.deadline_agents() {
+            assert!(ag.priority.unwrap() < 79, "{name}");
+        }
+        // A slower SA gets one less; a given priority wins.
+        let text = EMBEDDED_ROBUTER.replace(
+            "[agents.sa]\nid = 1\nhost = \"offboard\"\nrate_hz = 100\n",
+            "[agents.sa]\nid = 1\nhost = \"offboard\"\nrate_hz = 20\n",
+        );
+        let kb = parse(&text).unwrap();
+        assert_eq!(kb.agents.sa.priority, Some(58));
+        assert_eq!(kb.agents.plmra.priority, Some(59));
+        let text = EMBEDDED_ROBUTER.replace(
+            "[agents.plara]\nid = 3\nhost = \"offboard\"\nrate_hz = 100\n",
+            "[agents.plara]\nid = 3\nhost = \"offboard\"\nrate_hz = 100\npriority = 30\n",
+        );
+        let kb = parse(&text).unwrap();
+        assert_eq!(kb.agents.plara.priority, Some(30));
+        assert_eq!(kb.agents.plara.priority_source, PrioritySource::Explicit);
+        // At or above a loop's priority: refused.
+        let text = EMBEDDED_ROBUTER.replace(
+            "[agents.plara]\nid = 3\nhost = \"offboard\"\nrate_hz = 100\n",
+            "[agents.plara]\nid = 3\nhost = \"offboard\"\nrate_hz = 100\npriority = 79\n",
+        );
+        assert_eq!(parse(&text).unwrap_err().key, "agents.plara.priority");
+        let text = EMBEDDED_ROBUTER.replace("agents_top_priority = 60", "agents_top_priority = 85");
+        assert_eq!(
+            parse(&text).unwrap_err().key,
+            "realtime.agents_top_priority"
+        );
+    }
+
+    #[test]
+    fn the_launcher_restart_policies_load_and_bad_ones_fail_with_their_key() {
+        let kb = KnowledgeBase::embedded();
+        assert!((kb.launcher.heartbeat_timeout - 0.4).abs() < 1e-12);
+        assert_eq!(kb.launcher.policy("sim_plant"), RestartPolicy::Never);
+        assert_eq!(
+            kb.launcher.policy("olmra"),
+            RestartPolicy::OnFailure { limit: 3 }
+        );
+        for (from, to, key) in [
+            (
+                "olmra = { policy = \"on_failure\", limit = 3 }",
+                "olmra = { policy = \"sometimes\" }",
+                "launcher.restart.olmra.policy",
+            ),
+            (
+                "olmra = { policy = \"on_failure\", limit = 3 }",
+                "olmra = { policy = \"on_failure\" }",
+                "launcher.restart.olmra.limit",
+            ),
+            (
+                "olmra = { policy = \"on_failure\", limit = 3 }",
+                "olmra = { policy = \"on_failure\", limit = 0 }",
+                "launcher.restart.olmra.limit",
+            ),
+            (
+                "olmra = { policy = \"on_failure\", limit = 3 }",
+                "olrma = { policy = \"never\" }",
+                "launcher.restart.olrma",
+            ),
+            (
+                "heartbeat_timeout_ms = 400",
+                "heartbeat_timeout_ms = 5",
+                "launcher.heartbeat_timeout_ms",
+            ),
+        ] {
+            let text = EMBEDDED_ROBUTER.replace(from, to);
+            assert_ne!(text, EMBEDDED_ROBUTER, "{from}");
+            assert_eq!(parse(&text).unwrap_err().key, key, "{to}");
+        }
     }
 
     #[test]

@@ -398,6 +398,52 @@ fn stack_headroom() -> Option<usize> {
     }
 }
 
+/// Realtime set-up of an agent thread that sleeps or waits on events between its steps
+/// (PLMRA, PLARA, the SA, a gateway, the web console's bridge): SCHED_FIFO at the agent's
+/// knowledge-base priority, pinned to its CPU if it has one; no memory lock, stack
+/// pre-fault or DMA latency (those are for the microsecond loops). Threads the caller
+/// starts afterwards inherit the policy. Prints the one start line of the agent
+/// ([`agent_line`]); a refusal is announced loudly and the agent runs on.
+///
+/// The thread must never busy-poll: under SCHED_FIFO a spinning thread starves every
+/// normal process of its CPU.
+pub fn prepare_agent(name: &str, agent: &crate::config::AgentConfig) -> RtGrant {
+    let s = RtSettings {
+        priority: agent.priority,
+        cpu: agent.cpu,
+        lock_memory: false,
+        prefault_stack_bytes: 0,
+        hold_dma_latency: false,
+        ..RtSettings::new(agent.period_ns().max(1))
+    };
+    let g = prepare_realtime(&s);
+    let line = agent_line(name, agent, &g);
+    tracing::info!("{line}");
+    println!("{line}");
+    g
+}
+
+/// `NAME: SCHED_FIFO 60 (rate-monotonic), CPU any`, or with the refusal when the thread
+/// runs under the normal scheduler: what an agent's process shows at start.
+pub fn agent_line(name: &str, agent: &crate::config::AgentConfig, g: &RtGrant) -> String {
+    use crate::config::PrioritySource;
+    let source = match agent.priority_source {
+        PrioritySource::Explicit => "knowledge base",
+        PrioritySource::RateMonotonic => "rate-monotonic",
+        PrioritySource::None => "none asked",
+    };
+    let cpu = g
+        .cpu
+        .map_or_else(|| "CPU any".to_string(), |c| format!("CPU {c}"));
+    match (g.fifo_priority, agent.priority) {
+        (Some(p), _) => format!("{name}: SCHED_FIFO {p} ({source}), {cpu}"),
+        (None, Some(p)) => format!(
+            "{name}: SCHED_OTHER, SCHED_FIFO {p} ({source}) REFUSED (runs anyway, may starve under load), {cpu}"
+        ),
+        (None, None) => format!("{name}: SCHED_OTHER (no priority asked), {cpu}"),
+    }
+}
+
 /// Touches `chunks` × 4 KiB of stack below the caller, one frame per chunk.
 #[inline(never)]
 fn prefault_stack(chunks: usize) {
@@ -557,6 +603,7 @@ pub fn run_cycle(
         if stop.load(Ordering::Acquire) {
             break;
         }
+        stats.record_wake(wake);
         body.step(wake);
         let end = now_ns();
         stats.record_cycle(wake.saturating_sub(deadline), end.saturating_sub(wake));

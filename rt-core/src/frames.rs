@@ -95,6 +95,9 @@ pub mod status {
     pub const SHARED: u32 = 1 << 10;
     /// The shared-mode filter slowed or steered the operator's command in this cycle.
     pub const SHARED_LIMITED: u32 = 1 << 11;
+    /// The loop resumed from a stall longer than the command watchdog within the last
+    /// second: it stopped, ended its target, and takes only commands sent after it resumed.
+    pub const STALLED: u32 = 1 << 16;
 }
 
 /// States of the two-finger gripper.
@@ -331,6 +334,18 @@ pub struct AgentStatus {
     pub last_rejection: u32,
     /// The SCHED_FIFO priority the loop asked for (0: none).
     pub priority: u32,
+    /// Stalls since start: gaps between two cycles longer than
+    /// [`STALL_PERIODS`](crate::stats::STALL_PERIODS) periods (a host stall, SIGSTOP, a
+    /// starved CPU).
+    pub stalls: u64,
+    /// Length of the last stall (ns), or of the one going on while `stalled` is 1; 0: none.
+    pub last_stall_ns: u64,
+    /// CLOCK_MONOTONIC stamp of the cycle that ended the last stall (0: none ended yet).
+    pub stall_end_ns: u64,
+    /// 1 while the loop is stalled now (no cycle for more than `STALL_PERIODS` periods).
+    pub stalled: u32,
+    /// Reserved, 0.
+    pub _reserved: u32,
 }
 
 /// One frame on the simulated CAN bus (iceoryx2 transport of [`CanFrame`]).

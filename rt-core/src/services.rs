@@ -128,8 +128,11 @@ topic!(/// SA → consoles: mission progress and the SA's control mode (the newe
 topic!(/// Console → SA: mode switches, take-over and hand-back, abort.
     SaCommandTopic, SaCommand, "sa/command", HISTORY = 0, BUFFER = 8);
 
-topic!(/// SA → all: its health, about 5 Hz (its presence tells consoles it runs).
+topic!(/// SA → all: its health, about 10 Hz (its presence tells consoles it runs).
     SaStatusTopic, AgentStatus, "sa/status");
+
+topic!(/// Web console's bridge → launcher: its heartbeat, about 10 Hz.
+    WebStatusTopic, AgentStatus, "web/status");
 
 /// The full service name of a topic for a robot: `robuter/<robot>/<path>`.
 pub fn service_name<T: Topic>(robot: &str) -> String {

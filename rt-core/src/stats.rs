@@ -309,7 +309,15 @@ pub struct CycleStats {
     budget_ns: AtomicU64,
     period_ns: AtomicU64,
     realtime: AtomicBool,
+    last_wake_ns: AtomicU64,
+    stalls: AtomicU64,
+    last_stall_ns: AtomicU64,
+    stall_end_ns: AtomicU64,
 }
+
+/// A gap between two cycles longer than this many periods is a stall: counted, published
+/// in the status (`AgentStatus::stalls`) and logged by the status publisher.
+pub const STALL_PERIODS: u64 = 10;
 
 impl CycleStats {
     /// Empty statistics (allocates the two histograms).
@@ -344,6 +352,40 @@ impl CycleStats {
     /// Cycles whose body took longer than the budget, since start or the last reset.
     pub fn over_budget(&self) -> u64 {
         self.over_budget.load(Relaxed)
+    }
+
+    /// Notes the wake-up time of a cycle; a gap since the previous one of more than
+    /// [`STALL_PERIODS`] periods is counted as a stall. Allocation-, lock- and syscall-free.
+    #[inline]
+    pub fn record_wake(&self, wake_ns: u64) {
+        let prev = self.last_wake_ns.swap(wake_ns, Relaxed);
+        let period = self.period_ns.load(Relaxed);
+        let gap = wake_ns.saturating_sub(prev);
+        if prev != 0 && period > 0 && gap > STALL_PERIODS * period {
+            self.last_stall_ns.store(gap, Relaxed);
+            self.stall_end_ns.store(wake_ns, Relaxed);
+            self.stalls.fetch_add(1, Relaxed);
+        }
+    }
+
+    /// Stalls counted since start: (count, last gap in ns, stamp of the cycle that ended it).
+    pub fn stalls(&self) -> (u64, u64, u64) {
+        (
+            self.stalls.load(Relaxed),
+            self.last_stall_ns.load(Relaxed),
+            self.stall_end_ns.load(Relaxed),
+        )
+    }
+
+    /// The gap since the last cycle at `now_ns` when it is a stall going on now (more than
+    /// [`STALL_PERIODS`] periods), else `None`.
+    pub fn stalled_now(&self, now_ns: u64) -> Option<u64> {
+        let (last, period) = (
+            self.last_wake_ns.load(Relaxed),
+            self.period_ns.load(Relaxed),
+        );
+        let gap = now_ns.saturating_sub(last);
+        (last != 0 && period > 0 && gap > STALL_PERIODS * period).then_some(gap)
     }
 
     /// Counts `n` missed deadlines.
@@ -416,6 +458,10 @@ impl CycleStats {
             wakeup: wakeup.percentiles(),
             compute: compute.percentiles(),
             samples: wakeup.len(),
+            stalls: self.stalls.load(Relaxed),
+            last_stall_ns: self.last_stall_ns.load(Relaxed),
+            stall_end_ns: self.stall_end_ns.load(Relaxed),
+            stalled_ns: self.stalled_now(crate::cycle::now_ns()).unwrap_or(0),
         }
     }
 }
@@ -441,6 +487,14 @@ pub struct LoopStatsSnapshot {
     pub compute: Percentiles,
     /// Samples in the histograms.
     pub samples: u64,
+    /// Stalls since start (gaps of more than [`STALL_PERIODS`] periods).
+    pub stalls: u64,
+    /// The last stall's gap (ns).
+    pub last_stall_ns: u64,
+    /// When the last stall ended (ns, CLOCK_MONOTONIC; 0: none).
+    pub stall_end_ns: u64,
+    /// The gap of a stall going on at the snapshot (ns; 0: none).
+    pub stalled_ns: u64,
 }
 
 impl LoopStatsSnapshot {
@@ -467,6 +521,14 @@ impl LoopStatsSnapshot {
         status.wakeup_ns = self.wakeup_ns();
         status.compute_ns = self.compute_ns();
         status.realtime = u32::from(self.realtime);
+        status.stalls = self.stalls;
+        status.stall_end_ns = self.stall_end_ns;
+        status.stalled = u32::from(self.stalled_ns > 0);
+        status.last_stall_ns = if self.stalled_ns > 0 {
+            self.stalled_ns
+        } else {
+            self.last_stall_ns
+        };
     }
 }
 
@@ -734,6 +796,7 @@ mod tests {
                 max: 8_949,
             },
             samples: 5000,
+            ..LoopStatsSnapshot::default()
         };
         assert_eq!(
             snap.to_string(),

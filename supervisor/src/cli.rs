@@ -204,7 +204,9 @@ pub fn main_with_args(args: Vec<OsString>) -> Result<()> {
                     ""
                 }
             );
-            rt_core::requests::step_until(&mut sa, STEP, Supervisor::step, &stop);
+            let _rt = rt_core::cycle::prepare_agent("SA", &kb.agents.sa);
+            let period = Duration::from_nanos(kb.agents.sa.period_ns());
+            rt_core::requests::step_until(&mut sa, period, Supervisor::step, &stop);
             sa.shutdown();
             println!("Supervisory Agent stopped");
             Ok(())

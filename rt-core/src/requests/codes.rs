@@ -302,6 +302,10 @@ codes! {
         BadMission = 57 => "the mission is malformed",
         /// A reach step names an object no earlier locate step located.
         NotLocated = 58 => "the object was not located first",
+        /// The operative loop stalled for longer than the command watchdog (a host stall,
+        /// SIGSTOP, a starved CPU): it stopped and ended its target; or the command was
+        /// sent before the loop resumed.
+        Stalled = 60 => "the loop stalled",
     }
 }
 

@@ -18,7 +18,7 @@ use iceoryx2::node::Node;
 /// A request stamped longer ago than this at receipt is stale (ns).
 pub const REQUEST_MAX_AGE_NS: u64 = 1_000_000_000;
 /// Agents publish their status this often (ns).
-pub const STATUS_PERIOD_NS: u64 = 200_000_000;
+pub const STATUS_PERIOD_NS: u64 = 100_000_000;
 /// A peer whose newest frame is older than this is missing (ns).
 pub const PEER_TIMEOUT_NS: u64 = 1_000_000_000;
 /// After a deadline, a layer's own TIMEOUT report is awaited this long (ns).

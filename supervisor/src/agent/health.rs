@@ -14,12 +14,31 @@ pub const SENSOR_FLAG_HOLD_NS: u64 = 500_000_000;
 /// The state flags that say an operative layer's sensors are not to be trusted.
 const SENSOR_FLAGS: u32 = status::CARD_SILENT | status::CARD_FAULT | status::LASER_STALE;
 
+/// An operative layer counts unhealthy ([`Detail::Stalled`]) this long after its loop
+/// resumed from a stall (ns), on top of the time it lasts.
+pub const STALL_HOLD_NS: u64 = 1_000_000_000;
+
+/// An operative layer whose state is older than this is stalled now (ns): its loop
+/// publishes every cycle (5 ms and 2 ms shipped).
+pub const STATE_STALL_NS: u64 = 250_000_000;
+
 /// What the SA knows of one agent.
 #[derive(Debug, Default, Clone, Copy)]
 pub(super) struct Seen {
     pub(super) status: Option<(AgentStatus, u64)>,
     /// Since when the state shows a sensor flag without a break.
     pub(super) flagged_since: Option<u64>,
+    /// When (SA clock) a status last showed a stall going on or one more ended.
+    pub(super) stall_seen: Option<u64>,
+}
+
+/// Notes a stall of an agent's loop from its status: one going on, or a count higher than
+/// the last status's (a stall that ended between two statuses).
+pub(super) fn note_stalls(seen: &mut Seen, s: &AgentStatus, now: u64) {
+    let before = seen.status.map_or(s.stalls, |(p, _)| p.stalls);
+    if s.stalled != 0 || s.stalls > before {
+        seen.stall_seen = Some(now);
+    }
 }
 
 /// The agents a step needs, as bits of [`agent`] ids.
@@ -51,7 +70,7 @@ pub(super) fn note_flags(seen: &mut Seen, flags: u32, now: u64) {
 }
 
 /// After a mission is accepted, agents' statuses must be newer than this to count (ns):
-/// PLMRA and PLARA publish every 200 ms, the operative layers about every second.
+/// PLMRA and PLARA publish every 100 ms, the operative layers about every second.
 pub(super) const HEALTH_AGE_NS: u64 = PEER_TIMEOUT_NS + 500_000_000;
 
 impl Supervisor {
@@ -80,6 +99,15 @@ impl Supervisor {
                     return Err(Detail::PeerMissing);
                 }
                 let flags = state_flags.unwrap_or(0);
+                // A stall: while it lasts (the state stops), and for a hold after it
+                // (the status says one happened, or the state's STALLED bit).
+                let stalled_now = state_at.is_some_and(|t| now.saturating_sub(t) > STATE_STALL_NS);
+                let held = seen
+                    .stall_seen
+                    .is_some_and(|t| now.saturating_sub(t) < STALL_HOLD_NS);
+                if stalled_now || held || st.stalled != 0 || flags & status::STALLED != 0 {
+                    return Err(Detail::Stalled);
+                }
                 if flags & status::ESTOP_LATCHED != 0 || st.mode == Mode::Estop {
                     return Err(Detail::EstopLatched);
                 }

@@ -34,7 +34,7 @@ pub use health::SENSOR_FLAG_HOLD_NS;
 pub use progress::agent_name;
 
 use crate::mission::{Step, steps_of};
-use health::{HEALTH_AGE_NS, Seen, needs, note_flags};
+use health::{HEALTH_AGE_NS, Seen, needs, note_flags, note_stalls};
 use iceoryx2::node::Node;
 use nalgebra::Vector3;
 use progress::agent_suffix;
@@ -61,7 +61,7 @@ use rt_core::services::{
 pub const PROGRESS_PERIOD_NS: u64 = 200_000_000;
 
 /// The SA's status period (ns).
-pub const SA_STATUS_PERIOD_NS: u64 = 200_000_000;
+pub const SA_STATUS_PERIOD_NS: u64 = 100_000_000;
 
 /// How long a feasibility check may take (ns): PLMRA's placement search included.
 pub const CHECK_TIMEOUT_NS: u64 = 10_000_000_000;
@@ -278,6 +278,7 @@ impl Supervisor {
             (&self.plmra_status, &mut self.plmra_seen),
         ] {
             if let Some(s) = services::take_newest(sub) {
+                note_stalls(seen, &s, now);
                 seen.status = Some((s, now));
             }
         }

@@ -42,6 +42,9 @@ pub const CAMERA_WANTED_NS: u64 = 2_000_000_000;
 /// The loop's period: orders are sent within this of their arrival.
 pub const POLL_PERIOD: Duration = Duration::from_millis(2);
 
+/// The bridge's heartbeat (`web/status`) goes out this often.
+pub const HEARTBEAT_PERIOD: Duration = Duration::from_millis(100);
+
 /// A held joint or base target runs out after this.
 const TARGET_TIMEOUT: Duration = Duration::from_secs(60);
 
@@ -155,6 +158,13 @@ pub fn run(
     stop: Arc<AtomicBool>,
 ) -> Result<()> {
     let node = services::node(&format!("web-{}", std::process::id()))?;
+    // This thread alone keeps orders, leases and snapshots flowing: it runs under
+    // SCHED_FIFO (`agents.web`) and sleeps between steps; the web server's tasks and the
+    // camera thread stay under the normal scheduler.
+    let _rt = rt_core::cycle::prepare_agent("web console bridge", &kb.agents.web);
+    // Its heartbeat for the launcher (`web/status`): it stops when this loop stops.
+    let heartbeat = services::publisher::<services::WebStatusTopic>(&node, robot)?;
+    let (mut beat_seq, mut next_beat) = (0u64, Instant::now());
     let mut b = Bridge {
         console: Console::open(robot)?,
         sa: SaConsole::open(robot)?,
@@ -185,6 +195,20 @@ pub fn run(
         }
         b.follow();
         let now = Instant::now();
+        if now >= next_beat {
+            next_beat = now + HEARTBEAT_PERIOD;
+            beat_seq += 1;
+            let s = AgentStatus {
+                header: rt_core::frames::Header::new(
+                    rt_core::frames::agent::CONSOLE,
+                    beat_seq,
+                    now_ns(),
+                ),
+                cycles: b.snapshots,
+                ..AgentStatus::default()
+            };
+            let _ = services::publish(&heartbeat, s);
+        }
         if now >= next_snapshot {
             // On a fixed schedule (a late one moves it on rather than bursting).
             next_snapshot += SNAPSHOT_PERIOD;

@@ -1,0 +1,274 @@
+//! The gateway pair under load (issue 18): the CPU an idle gateway takes, and the share of
+//! base/state frames lost through the pair under a CPU hog at normal priority
+//! (`stress-ng --cpu 4` on this 2-core machine), each for the shipped site files
+//! (SCHED_FIFO from `agents.gateway`, the iceoryx2 side read every 10 ms once idle) and for
+//! the old settings (normal scheduler, read every 1 ms always), in the same run.
+//!
+//! `cargo test -p system-tests --test gateway_load -- --nocapture` prints the figures.
+//! Two domains on one machine, linked only by the gateways over TLS on loopback.
+
+use robot::two_sites::{
+    self, OFFBOARD_DOMAIN, OFFBOARD_TEMPLATE, ONBOARD_DOMAIN, ONBOARD_TEMPLATE,
+};
+use rt_core::config::{AgentConfig, Host, PrioritySource};
+use rt_core::cycle::now_ns;
+use rt_core::frames::{BaseState, Header, LinkStatus, agent, link_state};
+use rt_core::services::{self, BaseStateTopic, LinkStatusTopic, Sub};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::Arc;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+use system_tests::{Proc, node_in, unique_robot};
+
+const ROBOT: &str = env!("CARGO_BIN_EXE_robot-test");
+
+/// The old gateway settings: the normal scheduler, the iceoryx2 side read every 1 ms.
+const OLD: &[(&str, &str)] = &[("idle_max_us = 10000", "idle_max_us = 1000\npriority = 0")];
+
+static SERIAL: Mutex<()> = Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+struct Pair {
+    dir: PathBuf,
+    robot: String,
+    on: Proc,
+    off: Proc,
+}
+
+impl Pair {
+    fn start(tag: &str, edits: &[(&str, &str)]) -> Self {
+        let robot = unique_robot(tag);
+        let dir = std::env::temp_dir().join(format!("gw-load-{robot}"));
+        let _ = std::fs::remove_dir_all(&dir);
+        let port = two_sites::free_port().expect("port");
+        two_sites::make(&dir, &robot, port).expect("site files");
+        let write = |name: &str, t: &str| {
+            let p = dir.join(name);
+            std::fs::write(&p, two_sites::site_text(t, &robot, port, edits)).unwrap();
+            p
+        };
+        let (on_f, off_f) = (
+            write("on.toml", ONBOARD_TEMPLATE),
+            write("off.toml", OFFBOARD_TEMPLATE),
+        );
+        let gw = |f: &Path, d: &str, log: &str| {
+            let f = f.display().to_string();
+            Proc::robot_in(
+                ROBOT,
+                &["gateway", "run", "--config", &f],
+                d,
+                Some(&dir.join(log)),
+            )
+        };
+        let on = gw(&on_f, ONBOARD_DOMAIN, "on.log");
+        let off = gw(&off_f, OFFBOARD_DOMAIN, "off.log");
+        let pair = Self {
+            dir,
+            robot,
+            on,
+            off,
+        };
+        let n = node_in("gwload", OFFBOARD_DOMAIN);
+        let link = services::subscriber::<LinkStatusTopic>(&n, &pair.robot).unwrap();
+        assert!(
+            wait_link_up(&link, Duration::from_secs(30)),
+            "no link:\n{}\n{}",
+            pair.log("on.log"),
+            pair.log("off.log")
+        );
+        pair
+    }
+
+    fn log(&self, name: &str) -> String {
+        std::fs::read_to_string(self.dir.join(name)).unwrap_or_default()
+    }
+}
+
+impl Drop for Pair {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+fn wait_link_up(sub: &Sub<LinkStatus>, timeout: Duration) -> bool {
+    let t0 = Instant::now();
+    while t0.elapsed() < timeout {
+        if services::take_newest(sub).is_some_and(|l| l.state == link_state::UP) {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    false
+}
+
+/// CPU time (user + system) of a process so far, in seconds.
+fn cpu_s(pid: u32) -> f64 {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+    let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    // utime and stime are fields 14 and 15 of proc(5); `rest` starts at field 3.
+    let ticks: f64 = f.get(11).and_then(|s| s.parse().ok()).unwrap_or(0.0)
+        + f.get(12).and_then(|s| s.parse().ok()).unwrap_or(0.0);
+    // SAFETY: sysconf has no preconditions.
+    ticks / unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64
+}
+
+/// Share of one CPU each gateway of `pair` takes over `d`, nothing bridged flowing.
+fn idle_cpu(pair: &Pair, d: Duration) -> (f64, f64) {
+    let (on, off) = (pair.on.child.id(), pair.off.child.id());
+    let (a0, b0, t0) = (cpu_s(on), cpu_s(off), Instant::now());
+    std::thread::sleep(d);
+    let s = t0.elapsed().as_secs_f64();
+    ((cpu_s(on) - a0) / s, (cpu_s(off) - b0) / s)
+}
+
+/// The idle gateway: shipped settings against the old 1 ms poll, each pair linked and
+/// carrying only its heartbeats for 6 s.
+#[test]
+fn an_idle_gateway_takes_almost_no_cpu() {
+    let _g = serial();
+    let old = Pair::start("gwidle0", OLD);
+    std::thread::sleep(Duration::from_secs(1));
+    let (o_on, o_off) = idle_cpu(&old, Duration::from_secs(6));
+    drop(old);
+    let new = Pair::start("gwidle1", &[]);
+    std::thread::sleep(Duration::from_secs(1));
+    let (n_on, n_off) = idle_cpu(&new, Duration::from_secs(6));
+    eprintln!(
+        "FIGURE idle gateway CPU: old settings on-board {:.1} %, off-board {:.1} %; shipped on-board {:.1} %, off-board {:.1} %",
+        o_on * 100.0,
+        o_off * 100.0,
+        n_on * 100.0,
+        n_off * 100.0
+    );
+    assert!(
+        n_on < 0.05 && n_off < 0.05,
+        "an idle gateway takes {:.1} % / {:.1} % of a CPU",
+        n_on * 100.0,
+        n_off * 100.0
+    );
+}
+
+/// The operative loop's stand-in: base/state at 200 Hz from a SCHED_FIFO 79 thread in the
+/// on-board domain (as OLMRA publishes), sequence numbers from 1.
+fn publish_states(
+    robot: String,
+    stop: Arc<AtomicBool>,
+    sent: Arc<AtomicU64>,
+) -> std::thread::JoinHandle<()> {
+    std::thread::spawn(move || {
+        let cfg = AgentConfig {
+            id: agent::OLMRA,
+            host: Host::Onboard,
+            rate_hz: Some(200.0),
+            priority: Some(79),
+            priority_source: PrioritySource::Explicit,
+            cpu: None,
+            budget_ns: None,
+        };
+        let _rt = rt_core::cycle::prepare_agent("test state publisher", &cfg);
+        let n = node_in("gwpub", ONBOARD_DOMAIN);
+        let p = services::publisher::<BaseStateTopic>(&n, &robot).unwrap();
+        let mut next = Instant::now();
+        let mut seq = 0;
+        while !stop.load(Ordering::Relaxed) {
+            seq += 1;
+            let s = BaseState {
+                header: Header::new(agent::OLMRA, seq, now_ns()),
+                ..BaseState::default()
+            };
+            let _ = services::publish(&p, s);
+            sent.store(seq, Ordering::Relaxed);
+            next += Duration::from_millis(5);
+            if let Some(w) = next.checked_duration_since(Instant::now()) {
+                std::thread::sleep(w);
+            }
+        }
+    })
+}
+
+/// The off-board consumer (as the SA or PLMRA, SCHED_FIFO 59): counts the distinct
+/// sequence numbers received.
+fn receive_states(
+    robot: String,
+    stop: Arc<AtomicBool>,
+    got: Arc<AtomicU64>,
+) -> std::thread::JoinHandle<()> {
+    std::thread::spawn(move || {
+        let cfg = AgentConfig {
+            id: agent::SA,
+            host: Host::Offboard,
+            rate_hz: Some(1000.0),
+            priority: Some(59),
+            priority_source: PrioritySource::Explicit,
+            cpu: None,
+            budget_ns: None,
+        };
+        let _rt = rt_core::cycle::prepare_agent("test state receiver", &cfg);
+        let n = node_in("gwsub", OFFBOARD_DOMAIN);
+        let sub = services::subscriber::<BaseStateTopic>(&n, &robot).unwrap();
+        let mut last = 0;
+        while !stop.load(Ordering::Relaxed) {
+            while let Ok(Some(s)) = sub.receive() {
+                let seq = s.payload().header.seq;
+                if seq > last {
+                    last = seq;
+                    got.fetch_add(1, Ordering::Relaxed);
+                }
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    })
+}
+
+/// Frames sent and received through `pair` over `d` with `stress-ng --cpu 4` running.
+fn loss_under_hog(pair: &Pair, d: Duration) -> (u64, u64) {
+    let stop = Arc::new(AtomicBool::new(false));
+    let (sent, got) = (Arc::new(AtomicU64::new(0)), Arc::new(AtomicU64::new(0)));
+    let rx = receive_states(pair.robot.clone(), stop.clone(), got.clone());
+    std::thread::sleep(Duration::from_millis(300));
+    let tx = publish_states(pair.robot.clone(), stop.clone(), sent.clone());
+    std::thread::sleep(Duration::from_secs(1));
+    let (s0, g0) = (sent.load(Ordering::Relaxed), got.load(Ordering::Relaxed));
+    let mut hog: Child = Command::new("stress-ng")
+        .args(["--cpu", "4", "--timeout", &format!("{}s", d.as_secs() + 5)])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("stress-ng (Debian package stress-ng) must be installed");
+    std::thread::sleep(d);
+    let (s1, g1) = (sent.load(Ordering::Relaxed), got.load(Ordering::Relaxed));
+    let _ = hog.kill();
+    let _ = hog.wait();
+    stop.store(true, Ordering::Relaxed);
+    let _ = tx.join();
+    let _ = rx.join();
+    // The frames in flight at the end are under 10 ms: at most 2 of thousands.
+    (s1 - s0, g1 - g0)
+}
+
+/// base/state through the gateway pair under a CPU hog: at most 1 % lost with the shipped
+/// settings; the old ones measured in the same run for comparison.
+#[test]
+fn base_state_through_the_gateways_loses_at_most_one_percent_under_a_cpu_hog() {
+    let _g = serial();
+    let d = Duration::from_secs(15);
+    let old = Pair::start("gwhog0", OLD);
+    let (os, og) = loss_under_hog(&old, d);
+    drop(old);
+    let new = Pair::start("gwhog1", &[]);
+    let (ns, ng) = loss_under_hog(&new, d);
+    let loss = |s: u64, g: u64| 100.0 * (s.saturating_sub(g)) as f64 / s.max(1) as f64;
+    eprintln!(
+        "FIGURE base/state loss under stress-ng --cpu 4: old settings {:.2} % ({og} of {os}); shipped {:.2} % ({ng} of {ns})",
+        loss(os, og),
+        loss(ns, ng)
+    );
+    assert!(ns > 1000, "only {ns} frames sent in {d:?}");
+    assert!(loss(ns, ng) <= 1.0, "lost {:.2} %", loss(ns, ng));
+}
