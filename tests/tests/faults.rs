@@ -421,6 +421,9 @@ struct Drive {
     /// Session messages that said this client holds control / does not.
     held: u64,
     lost: u64,
+    /// Times control went from held to not held.
+    losses: u64,
+    had_control: bool,
     /// Replies that refused a command.
     refused: u64,
     v: f64,
@@ -456,6 +459,8 @@ impl Drive {
             holding: false,
             held: 0,
             lost: 0,
+            losses: 0,
+            had_control: false,
             refused: 0,
             v: 0.5,
             w: 0.0,
@@ -481,8 +486,17 @@ impl Drive {
             };
             match v["t"].as_str() {
                 Some("session") => match v["control"].as_bool() {
-                    Some(true) => self.held += 1,
-                    Some(false) => self.lost += 1,
+                    Some(true) => {
+                        self.held += 1;
+                        self.had_control = true;
+                    }
+                    Some(false) => {
+                        self.lost += 1;
+                        // A loss: the first session message without control after one with.
+                        if std::mem::replace(&mut self.had_control, false) {
+                            self.losses += 1;
+                        }
+                    }
                     None => {}
                 },
                 Some("reply") if v["ok"] == false => self.refused += 1,
@@ -1112,23 +1126,15 @@ fn under_a_cpu_hog_the_web_console_keeps_control_while_it_drives() {
         d.v = 0.5;
         d.holding = true;
         let t0 = Instant::now();
-        let (mut lost_episodes, mut was_lost) = (0, false);
         let mut broken = None;
         let mut moving_frames = (0u64, 0u64);
         w.watch(Duration::from_secs(secs), |w| {
             let phase = t0.elapsed().as_millis() % 5000;
             (d.v, d.w) = if phase < 3000 { (0.5, 0.0) } else { (0.0, 0.6) };
-            let lost_before = d.lost;
             if broken.is_none()
                 && let Err(e) = d.tick()
             {
                 broken = Some(e);
-            }
-            if d.lost > lost_before && !was_lost {
-                lost_episodes += 1;
-                was_lost = true;
-            } else if d.lost == lost_before && d.held > 0 {
-                was_lost = false;
             }
             let n = w.samples.len();
             if n >= 2 && n % 5 == 0 {
@@ -1138,6 +1144,7 @@ fn under_a_cpu_hog_the_web_console_keeps_control_while_it_drives() {
         });
         d.release();
         drop(hog);
+        let lost_episodes = d.losses;
         let (_, _, watchdog) = leases.finish();
         // The path driven (the loop comes back near its start).
         let travelled: f64 = w
