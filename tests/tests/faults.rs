@@ -385,8 +385,7 @@ fn moving_now(samples: &[PlantTruth]) -> bool {
 }
 
 /// The time (after `t0_ns`) from which the plant stayed still until the last sample, if
-/// it came to rest at least 100 ms before the last sample (the launcher may stop the
-/// plant soon after a fault: its truth then ends).
+/// it came to rest before the last sample (see below).
 fn standstill_after(w: &Watch, t0_ns: u64) -> Option<Duration> {
     let s: Vec<&PlantTruth> = w.after(t0_ns).collect();
     let end = s.last()?.header.stamp_ns;
@@ -397,7 +396,12 @@ fn standstill_after(w: &Watch, t0_ns: u64) -> Option<Duration> {
             last_moving = p[1].header.stamp_ns;
         }
     }
-    (end.saturating_sub(last_moving) >= 100_000_000)
+    // When the launcher stops everything after a fault, the plant's truth ends early: the
+    // robot counts as still if it was still between the last truths (one 20 ms interval
+    // at least); otherwise it must stay still for 100 ms.
+    let ended = end + 500_000_000 < t0_ns + FROZEN.as_nanos() as u64;
+    let still_for: u64 = if ended { 19_000_000 } else { 100_000_000 };
+    (end.saturating_sub(last_moving) >= still_for)
         .then(|| Duration::from_nanos(last_moving - t0_ns))
 }
 
