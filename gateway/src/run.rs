@@ -126,6 +126,7 @@ pub struct Gateway {
     next_status_ns: u64,
     next_peer_check_ns: u64,
     last_out_ns: u64,
+    next_lanes_ns: u64,
     denied_logged: u64,
     malformed_logged: u64,
     _node: iceoryx2::node::Node<services::Ipc>,
@@ -226,6 +227,7 @@ impl Gateway {
             next_status_ns: now,
             next_peer_check_ns: now + ns(cfg.peer_timeout),
             last_out_ns: now,
+            next_lanes_ns: now,
             denied_logged: 0,
             malformed_logged: 0,
             _node: node,
@@ -303,7 +305,10 @@ impl Gateway {
         // going out: the operator no longer sees the robot, so the leases of its targets
         // must run out rather than be renewed blind.
         let blind = self.cfg.side == Side::Offboard && self.state == link_state::LOST;
-        for l in &mut self.out {
+        // The iceoryx2 side is read on its own schedule (see `lanes_interval_ns`), not at
+        // every wake-up for a peer's frame.
+        let lanes_due = mono >= self.next_lanes_ns;
+        for l in self.out.iter_mut().filter(|_| lanes_due) {
             let mut ctx = OutCtx {
                 now_ns: site_now,
                 skew_ns: skew,
@@ -317,6 +322,9 @@ impl Gateway {
                 self.last_out_ns = mono;
             }
             work += sent;
+        }
+        if lanes_due {
+            self.next_lanes_ns = mono + self.lanes_interval_ns(mono);
         }
         let hold = ns(self.cfg.inject_delay);
         while let Ok((t, key, bytes)) = self.arrivals.try_recv() {
@@ -359,12 +367,7 @@ impl Gateway {
     /// none went out for [`ACTIVE_WINDOW_NS`] (an idle gateway sleeps).
     fn wait_idle(&mut self) {
         let now = now_ns();
-        let active = now.saturating_sub(self.last_out_ns) < ACTIVE_WINDOW_NS;
-        let mut wait = ns(if active {
-            self.cfg.idle
-        } else {
-            self.cfg.idle_max
-        });
+        let mut wait = self.next_lanes_ns.saturating_sub(now);
         wait = wait.min(self.next_heartbeat_ns.saturating_sub(now));
         if let Some((due, _, _)) = self.held.front() {
             wait = wait.min(due.saturating_sub(now));
@@ -372,6 +375,19 @@ impl Gateway {
         if let Ok((t, key, bytes)) = self.arrivals.recv_timeout(Duration::from_nanos(wait)) {
             self.held
                 .push_back((t + ns(self.cfg.inject_delay), key, bytes));
+        }
+    }
+
+    /// When the iceoryx2 side is read next, from now: at every pass when busy,
+    /// `poll.idle_us` while frames flow out, `poll.idle_max_us` once none went out for
+    /// [`ACTIVE_WINDOW_NS`].
+    fn lanes_interval_ns(&self, mono: u64) -> u64 {
+        if self.cfg.poll == PollMode::Busy {
+            0
+        } else if mono.saturating_sub(self.last_out_ns) < ACTIVE_WINDOW_NS {
+            ns(self.cfg.idle)
+        } else {
+            ns(self.cfg.idle_max)
         }
     }
 
