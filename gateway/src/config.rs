@@ -369,11 +369,7 @@ fn endpoint_ok(e: &str) -> bool {
 impl SiteConfig {
     /// Reads and validates a site file; relative paths in it are relative to the file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
-            file: path.to_owned(),
-            key: String::new(),
-            reason: format!("cannot read: {e}"),
-        })?;
+        let text = rt_core::config::read_text(path)?;
         Self::parse(&text, path)
     }
 

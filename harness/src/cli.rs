@@ -14,7 +14,7 @@ use crate::replay::{self, ControllerReplay, Target};
 use anyhow::{Result, bail};
 use clap::{Parser, Subcommand};
 use operative::run::Role;
-use rt_core::can::replay::{read_trace, write_trace};
+use rt_core::can::replay::{TraceFileSink, read_trace, write_trace};
 use sim_plant::World;
 use sim_plant::cli::{Common, load};
 use std::ffi::OsString;
@@ -134,12 +134,14 @@ pub fn main_with_args(args: Vec<OsString>) -> Result<()> {
                 request_id,
                 pace,
             };
-            let sent = replay::replay_controller(&kb, world.start, opts, &records)?;
-            write_trace(&out, &sent)?;
+            let mut sink = TraceFileSink::create(&out)?;
+            replay::replay_controller_into(&kb, world.start, opts, &records, &mut |r| {
+                sink.push(r)
+            })?;
+            let sent = sink.finish()?;
             eprintln!(
-                "{} frames in, {} commands out to {}",
+                "{} frames in, {sent} commands out to {}",
                 records.len(),
-                sent.len(),
                 out.display()
             );
             Ok(())

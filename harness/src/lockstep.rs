@@ -82,6 +82,8 @@ pub struct Lockstep {
     seq: u64,
     base_lease: Option<Lease<BaseCommand>>,
     arm_lease: Option<Lease<ArmCommand>>,
+    /// A host stall the plant catches up in its next step ([`Lockstep::stall`]).
+    stalled_ns: u64,
 }
 
 impl Lockstep {
@@ -115,6 +117,7 @@ impl Lockstep {
             seq: 0,
             base_lease: None,
             arm_lease: None,
+            stalled_ns: 0,
             hub,
         }
     }
@@ -147,12 +150,41 @@ impl Lockstep {
             self.olmra.step(now, &mut self.base_bus, &mut self.base_io);
             self.next_base_ns += self.olmra.period_ns();
         }
-        self.plant.step(0, &mut self.plant_bus);
-        self.sniff();
-        self.hub.set_time_ns(now + self.period_ns);
-        self.plant.step(self.period_ns, &mut self.plant_bus);
+        if self.stalled_ns > 0 {
+            // As the realtime plant after a stall: one step over the gap and this period,
+            // answering the commands that wait for it.
+            let dt = self.stalled_ns + self.period_ns;
+            self.stalled_ns = 0;
+            self.plant.step(dt, &mut self.plant_bus);
+            self.sniff();
+            self.hub.set_time_ns(now + self.period_ns);
+        } else {
+            self.plant.step(0, &mut self.plant_bus);
+            self.sniff();
+            self.hub.set_time_ns(now + self.period_ns);
+            self.plant.step(self.period_ns, &mut self.plant_bus);
+        }
         self.time_ns += self.period_ns;
         self.sniff();
+    }
+
+    /// A host stall of `gap_ns` (whole plant periods) before the next tick: nothing runs
+    /// meanwhile. Then, as on a live host, each loop steps once at once (the cycles it
+    /// missed are skipped, no catch-up burst), and the plant takes the gap in its next step,
+    /// as the realtime plant does (its step is the time since its last one).
+    pub fn stall(&mut self, gap_ns: u64) {
+        let gap = gap_ns / self.period_ns * self.period_ns;
+        self.time_ns += gap;
+        self.stalled_ns += gap;
+        let t = self.time_ns;
+        for (next, period) in [
+            (&mut self.next_base_ns, self.olmra.period_ns()),
+            (&mut self.next_arm_ns, self.olara.period_ns()),
+        ] {
+            while *next + period <= t {
+                *next += period;
+            }
+        }
     }
 
     fn sniff(&mut self) {

@@ -168,13 +168,28 @@ pub fn recorded_cycles(role: Role, records: &[TraceRecord]) -> Vec<u64> {
 /// Direction (b): an operative layer driven by the trace's card → PC frames of its role.
 ///
 /// The layer steps every loop period from the trace's start until its last record of
-/// those frames; returns the frames it sent, stamped with their virtual time.
+/// those frames; returns the frames it sent, stamped with their virtual time (see
+/// [`replay_controller_into`] to stream them instead).
 pub fn replay_controller(
     kb: &KnowledgeBase,
     start: Pose2,
     replay: ControllerReplay,
     records: &[TraceRecord],
 ) -> Result<Vec<TraceRecord>, ReplayError> {
+    let mut out = Vec::new();
+    replay_controller_into(kb, start, replay, records, &mut |r| out.push(r))?;
+    Ok(out)
+}
+
+/// [`replay_controller`], handing each frame the layer sends to `emit` as it is made: the
+/// memory stays that of the input, however long the trace's time.
+pub fn replay_controller_into(
+    kb: &KnowledgeBase,
+    start: Pose2,
+    replay: ControllerReplay,
+    records: &[TraceRecord],
+    emit: &mut dyn FnMut(TraceRecord),
+) -> Result<(), ReplayError> {
     let times = virtual_times(records);
     let Some(last) = records
         .iter()
@@ -196,7 +211,8 @@ pub fn replay_controller(
             };
             let layer = Olmra::new(kb, start);
             every_cycle(&layer, &replay)?;
-            Ok(drive_layer(layer, cmd, &replay, records, &times, end_ns))
+            drive_layer(layer, cmd, &replay, records, &times, end_ns, emit);
+            Ok(())
         }
         Role::Arm => {
             let cmd = match replay.target {
@@ -211,7 +227,8 @@ pub fn replay_controller(
             };
             let layer = Olara::new(kb);
             every_cycle(&layer, &replay)?;
-            Ok(drive_layer(layer, cmd, &replay, records, &times, end_ns))
+            drive_layer(layer, cmd, &replay, records, &times, end_ns, emit);
+            Ok(())
         }
     }
 }
@@ -233,7 +250,7 @@ fn gripper(kind: ArmCmdKind, request_id: u64) -> ArmCommand {
 }
 
 /// Steps `layer` at its period over the trace's card frames until `end_ns`, giving it
-/// `cmd` at `replay.target_at_ns` as a [`Lease`]; returns the frames it sent.
+/// `cmd` at `replay.target_at_ns` as a [`Lease`]; hands the frames it sends to `emit`.
 fn drive_layer<L: OperativeLayer>(
     mut layer: L,
     cmd: Option<L::Command>,
@@ -241,7 +258,8 @@ fn drive_layer<L: OperativeLayer>(
     records: &[TraceRecord],
     times: &[u64],
     end_ns: u64,
-) -> Vec<TraceRecord> {
+    emit: &mut dyn FnMut(TraceRecord),
+) {
     let start_us = records.first().map_or(0, |r| r.t_us);
     let iface = iface_of(records);
     let (inputs, outputs) = (inputs(replay.role), outputs(replay.role));
@@ -254,7 +272,6 @@ fn drive_layer<L: OperativeLayer>(
     let mut io = L::MemoryIo::default();
     let mut bus = QueueBus::default();
     let mut lease: Option<Lease<L::Command>> = None;
-    let mut out = Vec::new();
     let mut next = 0;
     let mut seq = 0;
     // Recorded: every cycle but the last, which is the layer's shutdown.
@@ -293,7 +310,9 @@ fn drive_layer<L: OperativeLayer>(
         }
         L::MemoryIo::step(&mut layer, CLOCK_ORIGIN_NS + t, &mut bus, &mut io);
         for f in bus.sent.drain(..) {
-            out.extend(out_record(start_us, t, &iface, f));
+            if let Some(r) = out_record(start_us, t, &iface, f) {
+                emit(r);
+            }
         }
         t = match &recorded {
             None => t + period,
@@ -306,10 +325,11 @@ fn drive_layer<L: OperativeLayer>(
     if let Some(&last) = recorded.as_ref().and_then(|c| c.last()) {
         layer.shutdown(&mut bus);
         for f in bus.sent.drain(..) {
-            out.extend(out_record(start_us, last, &iface, f));
+            if let Some(r) = out_record(start_us, last, &iface, f) {
+                emit(r);
+            }
         }
     }
-    out
 }
 
 #[cfg(test)]

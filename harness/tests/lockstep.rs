@@ -1,6 +1,7 @@
 //! The plant with both operative layers in lockstep: missions complete, runs repeat.
 
 use harness::lockstep::Lockstep;
+use operative::OperativeLayer as _;
 use rt_core::config::KnowledgeBase;
 use rt_core::frames::status;
 use sim_plant::World;
@@ -82,4 +83,56 @@ fn corridor_box_without_contact() {
     );
     assert_eq!(t.contacts, 0, "{t:?}");
     assert!(t.base_pose[0] > 0.5, "it drove towards the box: {t:?}");
+}
+
+/// A host stall (nothing runs for three OLMRA cycles, then the plant catches the gap up in
+/// one step, as the realtime plant does) shows no phantom speed: the measured wheel speeds
+/// and `v` stay within what the wheels were commanded, and the odometry follows the truth.
+#[test]
+fn a_host_stall_shows_no_phantom_speed() {
+    let kb = KnowledgeBase::embedded();
+    let world = World::open_floor();
+    let mut ls = Lockstep::new(&kb, &world, 1);
+    ls.run_for(100 * MS);
+    let start = world.start;
+    let far = rt_core::odometry::Pose2 {
+        x: start.x + 20.0 * start.theta.cos(),
+        y: start.y + 20.0 * start.theta.sin(),
+        theta: start.theta,
+    };
+    ls.drive_to(far, 9);
+    ls.run_for(3 * S);
+    let cruise = ls.base_state().v;
+    assert!(
+        cruise > 0.2,
+        "driving before the stall: {:?}",
+        ls.base_state()
+    );
+    let period = ls.olmra().period_ns();
+    let (mut worst_v, mut worst_wheel) = (0.0f64, 0.0f64);
+    for gap_cycles in [1, 3, 5, 8] {
+        ls.stall(gap_cycles * period);
+        for _ in 0..(20 * period / MS) {
+            ls.tick();
+            let s = ls.base_state();
+            let cmd = s.cmd_right.abs().max(s.cmd_left.abs());
+            worst_v = worst_v.max(s.v.abs());
+            worst_wheel = worst_wheel.max(s.wheel_right.abs().max(s.wheel_left.abs()) - cmd);
+        }
+    }
+    println!(
+        "cruise v {cruise:.3} m/s; after stalls of 1-8 cycles: largest v {worst_v:.3} m/s, largest measured-minus-commanded wheel speed {worst_wheel:.3} rad/s"
+    );
+    let v_max = kb.navigation.v_max;
+    assert!(
+        worst_v <= v_max * 1.05,
+        "a phantom speed: v {worst_v} m/s (v_max {v_max})"
+    );
+    assert!(
+        worst_wheel < 0.2,
+        "a phantom wheel speed: {worst_wheel} rad/s above the command"
+    );
+    let (t, s) = (ls.plant().truth(), ls.base_state());
+    let err = (t.base_pose[0] - s.x).hypot(t.base_pose[1] - s.y);
+    assert!(err < 0.02, "odometry follows the truth: {err} m");
 }

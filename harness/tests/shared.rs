@@ -42,7 +42,7 @@ fn drive_at_the_box(kind: BaseCmdKind, secs: u64) -> (PlantTruth, u32) {
     let t = ls.plant().truth();
     eprintln!(
         "{kind}: truth {:?}, smallest clearance {:.4} m, contacts {}, flags {flags:#x}",
-        t.base_pose, t.clearance, t.contacts
+        t.base_pose, t.min_clearance, t.contacts
     );
     (t, flags)
 }
@@ -59,7 +59,7 @@ fn shared_mode_stops_short_of_a_box_where_direct_mode_needs_the_proximity_stop()
     let (direct, direct_flags) = drive_at_the_box(BaseCmdKind::Velocity, 8);
     assert_eq!(shared.contacts, 0, "{shared:?}");
     assert!(
-        shared.clearance >= stop,
+        shared.min_clearance >= stop,
         "shared mode kept the stop distance: {shared:?}"
     );
     assert!(
@@ -81,7 +81,7 @@ fn shared_mode_stops_short_of_a_box_where_direct_mode_needs_the_proximity_stop()
     );
     assert_eq!(direct.contacts, 0, "{direct:?}");
     assert!(
-        direct.clearance < shared.clearance,
+        direct.min_clearance < shared.min_clearance,
         "direct mode came closer: {direct:?} vs {shared:?}"
     );
 }

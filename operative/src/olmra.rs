@@ -30,7 +30,9 @@
 //!   since when) or has reached it. When the navigation reports the target reached,
 //!   [`status::TARGET_REACHED`] is set and the mode stays TARGET at zero velocity, holding the target and its request id,
 //!   until the next command. The speed limit of a target command: 0 means
-//!   `navigation.v_max`, a larger value is clamped to it, a negative one is rejected.
+//!   `navigation.v_max`, a larger value is clamped to it, a negative one is rejected. A
+//!   target farther than `site.max_target_distance_mm` (150 m by default) from the
+//!   odometry pose is rejected (detail OUT_OF_BOUNDS) and counted; the base does not move.
 //! - Immediate stops (the wheel commands go to zero in the same cycle, without the rate
 //!   limit): watchdog, STOP, ESTOP, a silent or faulted card, an obstacle within
 //!   `proximity_stop` in the direction of motion, the target reached. The base card and the
@@ -112,6 +114,8 @@ struct Params {
     safety: SafetyLimits,
     v_max: f64,
     omega_max: f64,
+    /// `site.max_target_distance`: a TARGET farther from the base is refused (m).
+    max_target_distance: f64,
     planner_cpu: Option<usize>,
 }
 
@@ -178,6 +182,7 @@ impl Olmra {
                 safety: kb.safety.clone(),
                 v_max: kb.navigation.v_max,
                 omega_max: kb.navigation.omega_max,
+                max_target_distance: kb.site.max_target_distance,
                 planner_cpu: kb.navigation.planner_cpu,
             },
             status_fault: false,
@@ -403,7 +408,15 @@ impl Olmra {
             Ok(BaseCmdKind::Velocity | BaseCmdKind::Shared) => {
                 (true, self.check_velocity(cmd.v, cmd.omega))
             }
-            Ok(BaseCmdKind::Target) => (true, check_target(&cmd.target, cmd.max_speed)),
+            Ok(BaseCmdKind::Target) => (
+                true,
+                check_target(
+                    &cmd.target,
+                    cmd.max_speed,
+                    self.odometry.pose(),
+                    self.p.max_target_distance,
+                ),
+            ),
             Ok(BaseCmdKind::Stop | BaseCmdKind::Estop | BaseCmdKind::Reset) => (false, Ok(())),
             Err(e) => (false, Err(Rejection::UnknownKind(e.value))),
         };
@@ -710,12 +723,21 @@ fn report_result(p: Pose2, target: Pose2) -> ([f64; 6], f64) {
     ([p.x, p.y, p.theta, 0.0, 0.0, 0.0], error)
 }
 
-/// A target command's fields: a finite target and a finite, non-negative speed limit.
-fn check_target(target: &[f64; 3], max_speed: f64) -> Result<(), Rejection> {
+/// A target command's fields: a finite target at most `max_distance` from the base's
+/// pose `at`, and a finite, non-negative speed limit.
+fn check_target(
+    target: &[f64; 3],
+    max_speed: f64,
+    at: Pose2,
+    max_distance: f64,
+) -> Result<(), Rejection> {
     all_finite(target)?;
     all_finite(&[max_speed])?;
     if max_speed < 0.0 {
         return Err(Rejection::OutOfRange);
+    }
+    if (target[0] - at.x).hypot(target[1] - at.y) > max_distance {
+        return Err(Rejection::TooFar);
     }
     Ok(())
 }

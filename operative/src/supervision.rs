@@ -45,6 +45,9 @@ pub enum Rejection {
     /// A field the command uses is outside its allowed range.
     #[error("a field of the command is out of range")]
     OutOfRange,
+    /// A target farther than `site.max_target_distance_mm` from where the robot stands.
+    #[error("the target is farther than the site's max target distance")]
+    TooFar,
     /// The command is older than `safety.command_max_age`.
     #[error("the command is stale")]
     Stale,
@@ -72,6 +75,7 @@ impl Rejection {
             Rejection::UnknownKind(_) => Detail::UnknownKind,
             Rejection::NotFinite => Detail::NotFinite,
             Rejection::OutOfRange => Detail::OutOfRange,
+            Rejection::TooFar => Detail::OutOfBounds,
             Rejection::Stale | Rejection::FromTheFuture => Detail::Stale,
             Rejection::Repeated => Detail::Repeated,
             Rejection::EstopLatched => Detail::EstopLatched,

@@ -72,6 +72,13 @@ fn gate_rejects_counts_and_never_moves() {
     t.target = [1.0, 0.0, 0.0];
     t.max_speed = -0.1;
     bad.push((t, Rejection::OutOfRange));
+    // Beyond the knowledge base's site.max_target_distance (150 m), and absurd.
+    let far = rig.kb.site.max_target_distance;
+    for target in [[far + 0.01, 0.0, 0.0], [1e6, 1e6, 0.0], [0.0, -1e300, 0.0]] {
+        let mut t = rig.command(BaseCmdKind::Target.code());
+        t.target = target;
+        bad.push((t, Rejection::TooFar));
+    }
 
     let stamped = rig.now;
     for (i, (cmd, why)) in bad.into_iter().enumerate() {

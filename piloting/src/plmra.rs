@@ -10,7 +10,11 @@
 //! - PLACE_BASE with CHECK_ONLY: the same decision, nothing moves: DONE IN_WORKSPACE (the
 //!   base stands right), DONE NEEDS_BASE_MOVE with the New Position `[x, y, θ, travel,
 //!   clearance]` as result, or the failure above. A running drive goes on.
-//! - MOVE_BASE(X_B, Y_B, θ_B in R_A): the same drive, without placement.
+//! - MOVE_BASE(X_B, Y_B, θ_B in R_A): the same drive, without placement. With CHECK_ONLY:
+//!   DONE when the goal is inside the site, nothing moves.
+//! - Bounds: a MOVE_BASE goal or a PLACE_BASE point outside the site (the walls of the
+//!   known map when PLMRA has one, else the knowledge base's `[site]` extent) is REJECTED
+//!   with OUT_OF_BOUNDS, before anything moves.
 //! - CANCEL(id): the running request ends ABORTED (CANCELLED) and OLMRA gets a STOP; the
 //!   CANCEL itself reports DONE (or REJECTED when no such request runs).
 //!
@@ -70,6 +74,8 @@ pub struct Plmra {
     state: Option<(BaseState, u64)>,
     q: [f64; ARM_JOINTS],
     job: Option<Job>,
+    /// Where goals may lie: ([x_min, y_min], [x_max, y_max]) in R_A, exclusive.
+    bounds: ([f64; 2], [f64; 2]),
 }
 
 impl Plmra {
@@ -98,8 +104,33 @@ impl Plmra {
             state: None,
             q: [0.0; ARM_JOINTS],
             job: None,
+            bounds: (kb.site.min, kb.site.max),
             kb: kb.clone(),
         })
+    }
+
+    /// Sets the site's bounds from the known map's walls (the smallest rectangle holding
+    /// them, [`World::bounds`](rt_core::world::World::bounds)): goals outside are refused.
+    pub fn set_bounds(&mut self, lo: [f64; 2], hi: [f64; 2]) {
+        self.bounds = (lo, hi);
+    }
+
+    /// Whether (x, y) of R_A lies inside the site's bounds (finite, strictly inside).
+    pub fn inside(&self, x: f64, y: f64) -> bool {
+        let (lo, hi) = self.bounds;
+        x > lo[0] && x < hi[0] && y > lo[1] && y < hi[1]
+    }
+
+    fn out_of_bounds(&mut self, now: u64, req: &Request, what: &str, x: f64, y: f64) {
+        let (lo, hi) = self.bounds;
+        tracing::warn!(
+            "PLMRA: {what} ({x:.3}, {y:.3}) is outside the site [{:.2}, {:.2}] × [{:.2}, {:.2}] m: refused",
+            lo[0],
+            hi[0],
+            lo[1],
+            hi[1]
+        );
+        self.refuse(now, req, Outcome::Rejected, Detail::OutOfBounds);
     }
 
     fn sender(&self) -> u32 {
@@ -240,15 +271,21 @@ impl Plmra {
             self.server.report(now, r);
         }
         let goal = match kind {
-            RequestKind::MoveBase if check_only => {
-                return self.refuse(now, &req, Outcome::Rejected, Detail::UnknownKind);
-            }
             RequestKind::MoveBase => match self.absolute_pose(&req, frame, pose) {
+                Some(g) if !self.inside(g.x, g.y) => {
+                    return self.out_of_bounds(now, &req, "MOVE_BASE goal", g.x, g.y);
+                }
+                Some(_) if check_only => {
+                    return self.refuse(now, &req, Outcome::Done, Detail::None);
+                }
                 Some(g) => g,
                 None => return self.refuse(now, &req, Outcome::Rejected, Detail::OutOfRange),
             },
             _ => {
                 let p = self.absolute_point(&req, frame, pose);
+                if !self.inside(p.x, p.y) {
+                    return self.out_of_bounds(now, &req, "PLACE_BASE point", p.x, p.y);
+                }
                 let here = point_in_manipulator_frame(&self.kb, pose, &p);
                 if reachable_with_margin(&self.ulm, &here, self.params.margin) {
                     // Already placed: DONE without motion.

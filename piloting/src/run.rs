@@ -105,14 +105,17 @@ pub fn main_with_args(args: Vec<OsString>) -> anyhow::Result<()> {
     }
     let base = {
         let (kb, stop) = (kb.clone(), Arc::clone(&stop));
-        let map = map.map(|w| w.obstacles().to_vec());
+        let map = map.map(|w| (w.obstacles().to_vec(), w.bounds()));
         move || {
             run_agent(
                 "plmra",
                 |n| {
                     let mut p = Plmra::open(n, &kb)?;
-                    if let Some(m) = map {
+                    if let Some((m, bounds)) = map {
                         p.set_map(m);
+                        if let Some((lo, hi)) = bounds {
+                            p.set_bounds(lo, hi);
+                        }
                     }
                     Ok(p)
                 },

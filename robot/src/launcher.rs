@@ -568,11 +568,12 @@ fn print_status(c: &mut Console) {
     }
     if let Some(t) = &c.last_truth {
         println!(
-            "plant truth x {:+.3} y {:+.3} θ {:+7.2}°  clearance {:.3} m  contacts {}",
+            "plant truth x {:+.3} y {:+.3} θ {:+7.2}°  clearance {:.3} m (smallest {:.3} m)  contacts {}",
             t.base_pose[0],
             t.base_pose[1],
             t.base_pose[2].to_degrees(),
             t.clearance,
+            t.min_clearance,
             t.contacts
         );
     }
@@ -790,7 +791,7 @@ fn sim(
     };
     let mut result = Ok(());
     if let Some(m) = &mission {
-        result = supervisor::cli::run_mission(robot, m);
+        result = supervisor::cli::run_mission(robot, m, &stop);
         if result.is_ok() {
             println!("mission over; showing live status (Ctrl-C stops)");
         }

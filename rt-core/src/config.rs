@@ -17,6 +17,17 @@ pub const EMBEDDED_ROBUTER: &str = include_str!("../../config/robuter.toml");
 /// `navigation.plan_period_ms` when the file does not give it.
 pub const DEFAULT_PLAN_PERIOD_MS: f64 = 50.0;
 
+/// The site's extent in R_A when the knowledge base gives none (`site.extent_mm`): a
+/// square of ±50 m around the origin (m).
+pub const DEFAULT_SITE_EXTENT_M: f64 = 50.0;
+
+/// `site.max_target_distance_mm` when the file does not give it: 150 m, more than the
+/// diagonal of the default site (m).
+pub const DEFAULT_MAX_TARGET_DISTANCE_M: f64 = 150.0;
+
+/// The largest site coordinate the knowledge base takes (m): that of a world file.
+pub const MAX_SITE_COORD_M: f64 = 1000.0;
+
 /// Why a knowledge-base file was refused: which file, which key, and why.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ConfigError {
@@ -280,6 +291,42 @@ pub struct NavigationParams {
     pub planner_cpu: Option<usize>,
 }
 
+/// The bounds of the site the robot works in (`[site]`, SI): where mission and command
+/// targets may lie when no world map is known, and how far one TARGET may take the base.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SiteBounds {
+    /// The lower corner (x_min, y_min) of the site in R_A (m).
+    pub min: [f64; 2],
+    /// The upper corner (x_max, y_max) of the site in R_A (m).
+    pub max: [f64; 2],
+    /// OLMRA refuses a TARGET farther than this from where the base stands (m).
+    pub max_target_distance: f64,
+}
+
+impl SiteBounds {
+    /// Whether (x, y) of R_A is finite and inside the site (edges included).
+    pub fn contains(&self, x: f64, y: f64) -> bool {
+        x.is_finite()
+            && y.is_finite()
+            && x >= self.min[0]
+            && x <= self.max[0]
+            && y >= self.min[1]
+            && y <= self.max[1]
+    }
+}
+
+impl Default for SiteBounds {
+    /// The documented default: ±[`DEFAULT_SITE_EXTENT_M`], [`DEFAULT_MAX_TARGET_DISTANCE_M`].
+    fn default() -> Self {
+        let e = DEFAULT_SITE_EXTENT_M;
+        Self {
+            min: [-e, -e],
+            max: [e, e],
+            max_target_distance: DEFAULT_MAX_TARGET_DISTANCE_M,
+        }
+    }
+}
+
 /// The eye-in-hand monochrome CCD camera and the vision's capture positions (paper §5.1,
 /// §6.4, §7.2), in SI units.
 #[derive(Debug, Clone, PartialEq)]
@@ -339,16 +386,14 @@ pub struct KnowledgeBase {
     pub navigation: NavigationParams,
     /// The eye-in-hand camera and the capture positions.
     pub camera: CameraConfig,
+    /// The site's bounds (targets outside are refused).
+    pub site: SiteBounds,
 }
 
 impl KnowledgeBase {
     /// Reads and validates a knowledge-base file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
-            file: path.to_owned(),
-            key: String::new(),
-            reason: format!("cannot read: {e}"),
-        })?;
+        let text = read_text(path)?;
         Self::parse(&text, path)
     }
 
@@ -393,6 +438,38 @@ impl KnowledgeBase {
         self.agents.olara.rate_hz = Some(arm_hz);
         self
     }
+}
+
+/// Reads a text file (knowledge base, world, mission, site file): a file that cannot be
+/// read, or that is not UTF-8, fails with the file and, for a bad byte, its line, column
+/// and value.
+pub fn read_text(path: &Path) -> Result<String, ConfigError> {
+    let bytes = std::fs::read(path).map_err(|e| ConfigError {
+        file: path.to_owned(),
+        key: String::new(),
+        reason: format!("cannot read: {e}"),
+    })?;
+    String::from_utf8(bytes).map_err(|e| ConfigError {
+        file: path.to_owned(),
+        key: String::new(),
+        reason: not_utf8(e.as_bytes(), e.utf8_error().valid_up_to()),
+    })
+}
+
+/// "line L, column C: byte 0xNN is not UTF-8" for the first bad byte at `at` of `bytes`.
+pub fn not_utf8(bytes: &[u8], at: usize) -> String {
+    let before = &bytes[..at];
+    let line = 1 + before.iter().filter(|&&b| b == b'\n').count();
+    let start = before
+        .iter()
+        .rposition(|&b| b == b'\n')
+        .map_or(0, |i| i + 1);
+    // Columns in characters: the part of the line before the bad byte is valid UTF-8.
+    let column = 1 + String::from_utf8_lossy(&before[start..]).chars().count();
+    format!(
+        "line {line}, column {column}: byte 0x{:02x} is not UTF-8 (the file must be UTF-8 text)",
+        bytes[at]
+    )
 }
 
 /// Deserializes TOML text into `T`; a syntax error, an unknown or missing key or a wrong
@@ -480,6 +557,14 @@ mod raw {
         safety: Safety,
         navigation: Navigation,
         camera: Camera,
+        site: Option<Site>,
+    }
+
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Site {
+        extent_mm: Option<[f64; 4]>,
+        max_target_distance_mm: Option<f64>,
     }
 
     #[derive(Deserialize)]
@@ -1134,6 +1219,7 @@ mod raw {
             }
 
             let camera = camera(v, self.camera, &arm);
+            let site = site(v, self.site);
 
             KnowledgeBase {
                 source: v.file.to_owned(),
@@ -1148,8 +1234,34 @@ mod raw {
                 safety,
                 navigation,
                 camera,
+                site,
             }
         }
+    }
+
+    fn site(v: &mut Validator<'_>, s: Option<Site>) -> SiteBounds {
+        let d = SiteBounds::default();
+        let Some(s) = s else { return d };
+        let lim = MAX_SITE_COORD_M / MM;
+        let mut b = d;
+        if let Some(e) = s.extent_mm {
+            for (k, x) in e.iter().enumerate() {
+                v.range(&format!("site.extent_mm[{k}]"), *x, -lim, lim);
+            }
+            if !(e[0] < e[2] && e[1] < e[3]) {
+                v.fail(
+                    "site.extent_mm",
+                    "expected [x_min, y_min, x_max, y_max] with x_min < x_max and y_min < y_max",
+                );
+            }
+            b.min = [e[0] * MM, e[1] * MM];
+            b.max = [e[2] * MM, e[3] * MM];
+        }
+        if let Some(m) = s.max_target_distance_mm {
+            b.max_target_distance =
+                v.positive("site.max_target_distance_mm", m, 2.0 * 1.5 * lim) * MM;
+        }
+        b
     }
 }
 
@@ -1249,6 +1361,58 @@ mod tests {
         assert_eq!(parse(&text).unwrap_err().key, "base.sonar.sensors");
         let text = EMBEDDED_ROBUTER.replace("joint = 6", "theta_deg = 0");
         assert_eq!(parse(&text).unwrap_err().key, "arm.mdh");
+    }
+
+    #[test]
+    fn site_bounds_default_and_checked() {
+        let kb = KnowledgeBase::embedded();
+        assert_eq!(kb.site.min, [-50.0, -50.0]);
+        assert_eq!(kb.site.max, [50.0, 50.0]);
+        assert_eq!(kb.site.max_target_distance, 150.0);
+        assert!(kb.site.contains(49.0, -49.0));
+        assert!(!kb.site.contains(1e6, 0.0));
+        assert!(!kb.site.contains(f64::NAN, 0.0));
+        let (a, b) = (
+            EMBEDDED_ROBUTER.find("\n[site]").unwrap(),
+            EMBEDDED_ROBUTER.find("\n[camera]").unwrap(),
+        );
+        let no_site = format!("{}{}", &EMBEDDED_ROBUTER[..a], &EMBEDDED_ROBUTER[b..]);
+        assert_eq!(parse(&no_site).unwrap().site, SiteBounds::default());
+        let text = EMBEDDED_ROBUTER.replace(
+            "extent_mm = [-50000, -50000, 50000, 50000]",
+            "extent_mm = [10000, -50000, -10000, 50000]",
+        );
+        assert_eq!(parse(&text).unwrap_err().key, "site.extent_mm");
+        let text = EMBEDDED_ROBUTER.replace(
+            "extent_mm = [-50000, -50000, 50000, 50000]",
+            "extent_mm = [-5e9, -50000, 50000, 50000]",
+        );
+        assert_eq!(parse(&text).unwrap_err().key, "site.extent_mm[0]");
+        let text = EMBEDDED_ROBUTER.replace(
+            "max_target_distance_mm = 150000",
+            "max_target_distance_mm = -1",
+        );
+        assert_eq!(parse(&text).unwrap_err().key, "site.max_target_distance_mm");
+    }
+
+    #[test]
+    fn a_non_utf8_byte_names_the_file_line_and_column() {
+        let dir = std::env::temp_dir().join(format!("kb-utf8-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("robuter.toml");
+        let mut bytes = EMBEDDED_ROBUTER.as_bytes().to_vec();
+        let at = EMBEDDED_ROBUTER.find("name = \"RobuTER/ULM\"").unwrap() + 9;
+        bytes[at] = 0xff;
+        std::fs::write(&path, &bytes).unwrap();
+        let e = KnowledgeBase::load(&path).unwrap_err();
+        let line = 1 + EMBEDDED_ROBUTER[..at].matches('\n').count();
+        assert_eq!(e.file, path);
+        assert!(
+            e.reason
+                .contains(&format!("line {line}, column 10: byte 0xff")),
+            "{e}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

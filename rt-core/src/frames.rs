@@ -392,7 +392,7 @@ pub struct PlantTruth {
     pub base_pose: [f64; 3],
     /// True joint positions (rad).
     pub q: [f64; ARM_JOINTS],
-    /// Smallest distance between the base outline and any obstacle (m).
+    /// Distance between the base outline and the nearest obstacle now (m).
     pub clearance: f64,
     /// Number of plant steps in contact with an obstacle since start.
     pub contacts: u64,
@@ -402,6 +402,8 @@ pub struct PlantTruth {
     pub gripper: u32,
     /// Plant time since start (ns).
     pub sim_time_ns: u64,
+    /// The smallest [`clearance`](Self::clearance) since start (m).
+    pub min_clearance: f64,
 }
 
 /// Bits of [`Request::options`].

@@ -127,11 +127,7 @@ impl World {
 
     /// Reads and validates a world file.
     pub fn load(path: &Path) -> Result<Self, WorldError> {
-        let text = std::fs::read_to_string(path).map_err(|e| WorldError {
-            file: path.to_owned(),
-            key: String::new(),
-            reason: format!("cannot read: {e}"),
-        })?;
+        let text = crate::config::read_text(path)?;
         Self::parse(&text, path)
     }
 

@@ -351,3 +351,46 @@ fn trace_bus_replays_on_a_virtual_clock() {
     assert_eq!(full.take_sent().len(), 1);
     assert!(full.sent().is_empty());
 }
+
+#[test]
+fn one_bus_refuses_a_time_jump_and_another_interface_naming_the_line() {
+    use rt_core::can::trace::MAX_TRACE_GAP_US;
+    let read = |log: &str| -> Vec<Result<TraceRecord, TraceError>> {
+        TraceReader::new(log.as_bytes()).one_bus().collect()
+    };
+    // One digit inserted in the second stamp: a valid line ~2,900 years later.
+    let log = "\
+(1699999999.123456) can0 110#00
+(16999999999.123789) can0 110#00
+(1699999999.124001) can0 110#00
+";
+    let got = read(log);
+    assert!(got[0].is_ok() && got[2].is_ok(), "{got:?}");
+    let e = got[1].as_ref().unwrap_err();
+    assert_eq!(e.line, 2);
+    assert!(
+        matches!(
+            e.kind,
+            TraceErrorKind::TimeJump {
+                from_us: 1_699_999_999_123_456,
+                to_us: 16_999_999_999_123_789
+            }
+        ),
+        "{e}"
+    );
+    assert!(e.to_string().starts_with("line 2: time stamp jumps"), "{e}");
+    // Backward too; a gap of exactly the limit is taken.
+    let log = format!(
+        "(100.000000) can0 110#00\n(50.000000) can0 110#00\n({}.000000) can0 110#00\n",
+        100 + MAX_TRACE_GAP_US / 1_000_000
+    );
+    let got = read(&log);
+    assert_eq!(got[1].as_ref().unwrap_err().line, 2);
+    assert!(got[2].is_ok(), "{got:?}");
+    // A corrupted interface name.
+    let got = read("(1.000000) can0 110#00\n(1.000100) cbn0 110#00\n");
+    let e = got[1].as_ref().unwrap_err();
+    assert_eq!((e.line, e.kind), (2, TraceErrorKind::OtherInterface));
+    // The plain reader reads the format only.
+    assert!(TraceReader::new(log.as_bytes()).all(|r| r.is_ok()));
+}

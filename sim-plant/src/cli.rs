@@ -12,7 +12,7 @@ use crate::replay;
 use crate::{PlantOptions, World};
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
-use rt_core::can::replay::{read_trace, write_trace};
+use rt_core::can::replay::{TraceFileSink, read_trace};
 use rt_core::config::KnowledgeBase;
 use std::ffi::OsString;
 use std::path::PathBuf;
@@ -109,19 +109,20 @@ pub fn main_with_args(args: Vec<OsString>) -> Result<()> {
         } => {
             let (kb, world) = load(common.config.as_ref(), &common.world)?;
             let records = read_trace(&trace)?;
-            let cards = replay::replay_plant(
+            let mut sink = TraceFileSink::create(&out)?;
+            replay::replay_plant_into(
                 &kb,
                 &world,
                 common.seed,
                 PlantOptions::default(),
                 &records,
-                tail_ms * 1_000_000,
+                tail_ms.saturating_mul(1_000_000),
+                &mut |r| sink.push(r),
             )?;
-            write_trace(&out, &cards)?;
+            let cards = sink.finish()?;
             eprintln!(
-                "{} frames in, {} card frames out to {}",
+                "{} frames in, {cards} card frames out to {}",
                 records.len(),
-                cards.len(),
                 out.display()
             );
             Ok(())

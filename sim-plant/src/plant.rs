@@ -2,6 +2,8 @@
 //! physics of base and arm, the sonar belt and the laser, stepped on a virtual clock.
 //!
 //! [`Plant::step`] is the whole plant for `dt` of simulated time:
+//! 0. when `dt` is longer than `max_substep_ns` (a host stall being caught up), integrate
+//!    all but the last sub-step first, so that the answers below carry the counts of now;
 //! 1. drain the bus and let each card answer its commands at once (BASE_CMD → BASE_ENC,
 //!    ARM_A_CMD → ARM_A_STATE, ARM_B_CMD → ARM_B_STATE); anything else is counted and
 //!    ignored. An arm card's answer is its state on receipt, before the command takes
@@ -251,9 +253,24 @@ impl Plant {
     /// allocates.
     pub fn step(&mut self, dt_ns: u64, bus: &mut impl CanBus) -> StepEvents {
         let mut ev = StepEvents::default();
+        // A step longer than one sub-step is a host stall being caught up (the realtime
+        // plant steps by the time since its last step): the physics first runs to the last
+        // sub-step under the commands it had, so that the cards answer the commands waiting
+        // for them with the counts of now, as a real card would, and not with those of
+        // before the stall stamped now (a phantom speed for the layer that divides them by
+        // the stamps' interval).
+        let late = dt_ns.saturating_sub(self.max_substep_ns);
+        self.integrate_span(late);
         self.receive(bus, &mut ev);
+        self.integrate_span(dt_ns - late);
+        self.steps += 1;
+        self.fire_timers(bus, &mut ev);
+        ev
+    }
 
-        let n = dt_ns.div_ceil(self.max_substep_ns).max(1);
+    /// Integrates `dt_ns` in sub-steps of at most `max_substep_ns` (none for 0).
+    fn integrate_span(&mut self, dt_ns: u64) {
+        let n = dt_ns.div_ceil(self.max_substep_ns);
         let mut done = 0;
         for i in 1..=n {
             let to = dt_ns * i / n;
@@ -263,9 +280,6 @@ impl Plant {
                 self.integrate(sub);
             }
         }
-        self.steps += 1;
-        self.fire_timers(bus, &mut ev);
-        ev
     }
 
     fn receive(&mut self, bus: &mut impl CanBus, ev: &mut StepEvents) {
@@ -476,18 +490,20 @@ impl Plant {
         }
     }
 
-    /// Ground truth now, for tests and the console (`clearance` is the smallest since start).
+    /// Ground truth now, for tests and the console (`clearance` now, `min_clearance` the
+    /// smallest since start).
     pub fn truth(&self) -> PlantTruth {
         let p = self.base.pose();
         PlantTruth {
             header: Header::new(agent::SIM_PLANT, self.steps, self.stamp()),
             base_pose: [p.x, p.y, p.theta],
             q: self.arm.q(),
-            clearance: self.base.min_clearance(),
+            clearance: self.base.clearance(),
             contacts: self.base.contacts(),
             hard_stops: self.arm.hard_stops(),
             gripper: self.gripper.state(),
             sim_time_ns: self.time_ns,
+            min_clearance: self.base.min_clearance(),
         }
     }
 

@@ -17,7 +17,8 @@ use rt_core::config::KnowledgeBase;
 ///
 /// The plant steps in whole `options.max_substep_ns` periods of virtual time, and to each
 /// command's exact time; it runs on for `tail_ns` after the last command. Returns the
-/// cards' frames, stamped with their virtual time.
+/// cards' frames, stamped with their virtual time (see [`replay_plant_into`] to stream
+/// them instead).
 pub fn replay_plant(
     kb: &KnowledgeBase,
     world: &World,
@@ -26,13 +27,30 @@ pub fn replay_plant(
     records: &[TraceRecord],
     tail_ns: u64,
 ) -> Result<Vec<TraceRecord>, ReplayError> {
+    let mut out = Vec::new();
+    replay_plant_into(kb, world, seed, options, records, tail_ns, &mut |r| {
+        out.push(r)
+    })?;
+    Ok(out)
+}
+
+/// [`replay_plant`], handing each card frame to `emit` as it is made: the memory stays
+/// that of the input, however long the trace's time.
+pub fn replay_plant_into(
+    kb: &KnowledgeBase,
+    world: &World,
+    seed: u64,
+    options: PlantOptions,
+    records: &[TraceRecord],
+    tail_ns: u64,
+    emit: &mut dyn FnMut(TraceRecord),
+) -> Result<(), ReplayError> {
     let times = virtual_times(records);
     let start_us = records.first().map_or(0, |r| r.t_us);
     let iface = iface_of(records);
     let period = options.max_substep_ns.max(1000);
     let mut plant = Plant::with_options(kb, world, seed, options);
     let mut bus = QueueBus::default();
-    let mut out = Vec::new();
     let inputs: Vec<(u64, CanFrame)> = records
         .iter()
         .zip(&times)
@@ -47,7 +65,9 @@ pub fn replay_plant(
     let end = inputs.last().map_or(0, |(t, _)| *t) + tail_ns;
     let mut flush = |plant: &Plant, bus: &mut QueueBus| {
         for f in bus.sent.drain(..) {
-            out.extend(out_record(start_us, plant.time_ns(), &iface, f));
+            if let Some(r) = out_record(start_us, plant.time_ns(), &iface, f) {
+                emit(r);
+            }
         }
     };
     let mut next = 0;
@@ -76,5 +96,5 @@ pub fn replay_plant(
         plant.step(to - now, &mut bus);
         flush(&plant, &mut bus);
     }
-    Ok(out)
+    Ok(())
 }

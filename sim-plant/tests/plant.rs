@@ -295,6 +295,16 @@ fn the_box_in_the_corridor_stops_the_base() {
         "{truth:?}"
     );
     assert!(rig.plant.base().in_contact());
+    // Backing away: the clearance now grows, the smallest since start stays.
+    rig.run_ms(1_000, |r, t| {
+        if t % (5 * MS) == 0 {
+            r.base(-4.0, -4.0, true);
+        }
+    });
+    let back = rig.plant.truth();
+    assert!(back.clearance > 0.1, "{back:?}");
+    assert!(back.min_clearance <= truth.clearance, "{back:?}");
+    assert!(back.min_clearance < 0.01, "{back:?}");
 }
 
 #[test]

@@ -4,6 +4,7 @@
 //! supervisor run [--require-realtime]            the Supervisory Agent, until Ctrl-C
 //! supervisor mission check FILE [--world W]      validate a mission file
 //! supervisor mission run FILE [--world W]        send it to the running SA, follow it
+//!                                                 (Ctrl-C aborts it in the SA)
 //! supervisor mode direct|supervisory|traded|shared
 //! supervisor take-over | hand-back | abort
 //! supervisor web [--listen 127.0.0.1:8080] [--operators FILE] [--world W]
@@ -118,7 +119,8 @@ pub enum MissionCmd {
         world: Option<String>,
     },
     /// Check a mission, send it to the running Supervisory Agent, print its progress and
-    /// its end; fails unless the mission is done.
+    /// its end; fails unless the mission is done. Ctrl-C aborts the mission in the SA
+    /// (base and arm stop) before it exits.
     Run {
         /// A mission file, or a shipped mission's name.
         file: String,
@@ -153,7 +155,8 @@ pub fn load_checked(kb: &KnowledgeBase, file: &str, world: Option<&str>) -> Resu
 }
 
 /// Runs a checked mission on the running SA, printing its progress; fails unless done.
-pub fn run_mission(robot: &str, m: &MissionFile) -> Result<()> {
+/// When `stop` is set (Ctrl-C) the mission is aborted in the SA first.
+pub fn run_mission(robot: &str, m: &MissionFile, stop: &AtomicBool) -> Result<()> {
     let mut sa = SaConsole::open(robot)?;
     println!(
         "mission `{}`: {} ({} steps)",
@@ -164,10 +167,12 @@ pub fn run_mission(robot: &str, m: &MissionFile) -> Result<()> {
     for (i, s) in m.steps.iter().enumerate() {
         println!("  {}. {}", i + 1, s.describe());
     }
-    let end = sa.run(m, |p| println!("{}", progress_line(p, &m.steps)))?;
+    let end = sa.run_until(m, |p| println!("{}", progress_line(p, &m.steps)), stop)?;
     println!("{}", final_line(&end, &m.steps));
     if end.state == MissionState::Done {
         Ok(())
+    } else if stop.load(Ordering::Acquire) {
+        bail!("interrupted: {}", final_line(&end, &m.steps))
     } else {
         bail!("{}", final_line(&end, &m.steps))
     }
@@ -226,7 +231,8 @@ pub fn main_with_args(args: Vec<OsString>) -> Result<()> {
             }
             MissionCmd::Run { file, world } => {
                 let m = load_checked(&kb, &file, world.as_deref())?;
-                run_mission(&robot, &m)
+                let stop = stop_flag()?;
+                run_mission(&robot, &m, &stop)
             }
         },
         Cmd::Mode { mode } => {

@@ -729,7 +729,24 @@ impl SaConsole {
     pub fn run(
         &mut self,
         mission: &crate::mission::MissionFile,
+        progress: impl FnMut(&rt_core::frames::MissionProgress),
+    ) -> Result<rt_core::frames::MissionProgress> {
+        self.run_until(
+            mission,
+            progress,
+            &std::sync::atomic::AtomicBool::new(false),
+        )
+    }
+
+    /// [`run`](Self::run), until `stop` is set (Ctrl-C): then the mission is aborted in
+    /// the SA (ABORT with its id, sent again until the SA's final progress says so, for at
+    /// most [`ABORT_WAIT`]), and the final progress is returned (ABORTED, or whatever
+    /// state ended it first).
+    pub fn run_until(
+        &mut self,
+        mission: &crate::mission::MissionFile,
         mut progress: impl FnMut(&rt_core::frames::MissionProgress),
+        stop: &std::sync::atomic::AtomicBool,
     ) -> Result<rt_core::frames::MissionProgress> {
         use rt_core::requests::MissionState;
         self.wait_for_sa(Duration::from_secs(10))?;
@@ -761,6 +778,9 @@ impl SaConsole {
                     return Ok(p);
                 }
             }
+            if stop.load(std::sync::atomic::Ordering::Acquire) {
+                return self.abort_mission(id);
+            }
             if start.elapsed() > limit {
                 bail!(
                     "no final report from the Supervisory Agent within {:.0} s",
@@ -770,7 +790,43 @@ impl SaConsole {
             std::thread::sleep(Duration::from_millis(10));
         }
     }
+
+    /// Aborts mission `id` in the SA: ABORT sent every 100 ms until its final progress
+    /// comes (returned), for at most [`ABORT_WAIT`].
+    pub fn abort_mission(&mut self, id: u64) -> Result<rt_core::frames::MissionProgress> {
+        use rt_core::requests::{ControlMode, MissionState, SaCmdKind};
+        let start = Instant::now();
+        let mut sent: Option<Instant> = None;
+        loop {
+            if let Some(p) = self.poll().filter(|p| p.mission_id == id)
+                && MissionState::try_from(p.state).is_ok_and(MissionState::is_final)
+            {
+                return Ok(p);
+            }
+            if sent.is_none_or(|t| t.elapsed() > Duration::from_millis(100)) {
+                self.seq += 1;
+                let c = rt_core::frames::SaCommand {
+                    header: Header::new(agent::CONSOLE, self.seq, now_ns()),
+                    kind: SaCmdKind::Abort.code(),
+                    mode: ControlMode::None.code(),
+                    mission_id: id,
+                };
+                services::publish(&self.commands, c).context("publishing the abort")?;
+                sent = Some(Instant::now());
+            }
+            if start.elapsed() > ABORT_WAIT {
+                bail!(
+                    "the Supervisory Agent did not confirm the abort of the mission within {:.0} s",
+                    ABORT_WAIT.as_secs_f64()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
 }
+
+/// How long [`SaConsole::abort_mission`] waits for the SA to confirm an abort.
+pub const ABORT_WAIT: Duration = Duration::from_secs(3);
 
 /// One line for a mission's progress, in the operator's words.
 pub fn progress_line(

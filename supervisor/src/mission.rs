@@ -27,7 +27,7 @@
 //! here), `wait` (seconds), `joints` (q_deg = 6 angles, at the configured joint speeds). Every step but `wait` takes `timeout_s`. `base_move = false` makes a target
 //! the base would have to move for impossible instead.
 
-use rt_core::config::{ConfigError, KnowledgeBase, parse_toml};
+use rt_core::config::{ConfigError, KnowledgeBase, SiteBounds, parse_toml};
 use rt_core::frames::{
     ARM_JOINTS, Header, MISSION_MAX_STEPS, Mission, MissionStep, VISION_MAX_OBJECTS, step_flag,
 };
@@ -438,8 +438,7 @@ impl MissionFile {
 
     /// Reads and validates a mission file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| error(path, "", format!("cannot read the file: {e}")))?;
+        let text = rt_core::config::read_text(path)?;
         Self::parse(&text, path)
     }
 
@@ -463,12 +462,33 @@ impl MissionFile {
         Self::load(path)
     }
 
-    /// Checks the mission against the knowledge base (joint limits) and, when given, the
-    /// world the robot works in (objects it names exist, base poses inside the walls and
-    /// clear of obstacles, points inside the walls). Feasibility proper (can the arm reach
-    /// it, from where) is the Supervisory Agent's decision at run time, with the agents.
+    /// Checks the mission against the knowledge base (joint limits; go-to poses and
+    /// absolute move-gripper points inside its `[site]` extent) and, when given, the world
+    /// the robot works in (objects it names exist, base poses inside the walls and clear of
+    /// obstacles, points inside the walls). Feasibility proper (can the arm reach it, from
+    /// where) is the Supervisory Agent's decision at run time, with the agents.
     pub fn check(&self, kb: &KnowledgeBase, world: Option<&World>) -> Result<(), ConfigError> {
         let file = self.source.as_path();
+        if let Err((i, _)) = check_bounds(&self.steps, &kb.site) {
+            let s = &self.steps[i];
+            let (lo, hi) = (kb.site.min, kb.site.max);
+            let (what, x, y) = match s.action {
+                MissionAction::GoTo => ("pose", s.values[0], s.values[1]),
+                _ => ("point", s.values[0], s.values[1]),
+            };
+            return Err(error(
+                file,
+                format!("step[{i}].{what}"),
+                format!(
+                    "({x:.3}, {y:.3}) is outside the site [{:.1}, {:.1}] × [{:.1}, {:.1}] m of the knowledge base ({}: [site] extent_mm)",
+                    lo[0],
+                    hi[0],
+                    lo[1],
+                    hi[1],
+                    kb.source.display()
+                ),
+            ));
+        }
         for (i, s) in self.steps.iter().enumerate() {
             let key = |f: &str| format!("step[{i}].{f}");
             match s.action {
@@ -581,6 +601,23 @@ impl MissionFile {
 fn inside(w: &World, x: f64, y: f64) -> bool {
     w.bounds()
         .is_none_or(|(lo, hi)| x > lo[0] && x < hi[0] && y > lo[1] && y < hi[1])
+}
+
+/// The site bounds of a mission's steps: each go-to pose and each absolute move-gripper
+/// point must lie inside the knowledge base's `[site]` extent; the index of the first that
+/// does not, with [`Detail::OutOfBounds`], otherwise. (A world's walls are checked by
+/// [`MissionFile::check`] and, at run time, by PLMRA against its map.)
+pub fn check_bounds(steps: &[Step], site: &SiteBounds) -> Result<(), (usize, Detail)> {
+    for (i, s) in steps.iter().enumerate() {
+        let absolute_point =
+            s.action == MissionAction::MoveGripper && s.frame == FrameRef::Absolute;
+        if (s.action == MissionAction::GoTo || absolute_point)
+            && !site.contains(s.values[0], s.values[1])
+        {
+            return Err((i, Detail::OutOfBounds));
+        }
+    }
+    Ok(())
 }
 
 /// The steps of a received mission frame, checked again (codes known, values finite and in
@@ -712,6 +749,46 @@ mod tests {
         .unwrap();
         let e = m.check(&kb, None).unwrap_err();
         assert_eq!(e.key, "step[0].q_deg[5]");
+    }
+
+    #[test]
+    fn go_to_and_points_outside_the_site_are_refused_without_a_world() {
+        let kb = KnowledgeBase::embedded();
+        let go = |x: &str, y: &str| {
+            parse(&format!(
+                "[mission]\nname = \"x\"\n[[step]]\ndo = \"go_to\"\npose = [{x}, {y}, 0.0]\n"
+            ))
+            .unwrap()
+        };
+        for (x, y) in [("1e6", "1e6"), ("1e300", "0.0"), ("0.0", "-50.5")] {
+            let m = go(x, y);
+            let e = m.check(&kb, None).unwrap_err();
+            assert_eq!(e.key, "step[0].pose", "{e}");
+            assert!(e.reason.contains("outside the site"), "{e}");
+            assert_eq!(
+                check_bounds(&m.steps, &kb.site),
+                Err((0, Detail::OutOfBounds))
+            );
+        }
+        go("49.0", "-49.0").check(&kb, None).unwrap();
+        let m = parse(
+            "[mission]\nname = \"x\"\n[[step]]\ndo = \"move_gripper\"\npoint = [2.0, 1e7, 0.5]\n",
+        )
+        .unwrap();
+        assert_eq!(m.check(&kb, None).unwrap_err().key, "step[0].point");
+        // A point in R_B or R_M is relative to where the base stands: checked at run time.
+        let m = parse(
+            "[mission]\nname = \"x\"\n[[step]]\ndo = \"move_gripper\"\nframe = \"arm\"\npoint = [0.5, 0.1, 0.3]\n",
+        )
+        .unwrap();
+        m.check(&kb, None).unwrap();
+        // The agent's side: the same check on a received frame.
+        let f = go("1e6", "1e6").to_frame(3, 10, agent::CONSOLE);
+        let steps = steps_of(&f, 10).unwrap();
+        assert_eq!(
+            check_bounds(&steps, &kb.site),
+            Err((0, Detail::OutOfBounds))
+        );
     }
 
     #[test]

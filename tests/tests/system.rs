@@ -102,7 +102,7 @@ fn base_reaches_the_target_in_every_shipped_world_without_contact() {
             "[{name}] truth error {:.1} mm {:.2}°, min clearance {:.3} m, contacts {}",
             err * 1e3,
             th.to_degrees(),
-            truth.clearance,
+            truth.min_clearance,
             truth.contacts
         );
         assert!(err < 0.05, "{name}: truth position error {err} m");
@@ -113,9 +113,9 @@ fn base_reaches_the_target_in_every_shipped_world_without_contact() {
         );
         assert_eq!(truth.contacts, 0, "{name}: the base touched an obstacle");
         assert!(
-            truth.clearance > 0.0,
-            "{name}: clearance {}",
-            truth.clearance
+            truth.min_clearance > 0.0,
+            "{name}: smallest clearance {}",
+            truth.min_clearance
         );
     }
 }

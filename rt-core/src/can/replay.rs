@@ -5,6 +5,12 @@
 //! Virtual time 0 is the trace's first record (its `t_us` is epoch time: only differences
 //! count); output records are stamped trace start + virtual time. Records with a time
 //! earlier than their predecessor's are taken at the predecessor's time.
+//!
+//! Bounds: [`read_trace`] refuses a trace whose stamp jumps more than
+//! [`MAX_TRACE_GAP_US`](super::trace::MAX_TRACE_GAP_US) (10 s) forward or backward, naming
+//! the line, so the virtual time a replay simulates is at most 10 s per line; the replays
+//! hand their output to a sink as they make it ([`TraceFileSink`] writes it to the file),
+//! so their memory is the input trace's records and a constant, not the simulated time.
 
 use super::map::{ids, message_def};
 use super::trace::{TraceError, TraceRecord, TraceWriteError, TraceWriter};
@@ -103,6 +109,62 @@ pub fn read_trace(path: &Path) -> Result<Vec<TraceRecord>, ReplayError> {
         path: path.to_owned(),
         source,
     })
+}
+
+/// Writes a replay's output records to a candump file as they come, and counts them.
+#[derive(Debug)]
+pub struct TraceFileSink {
+    path: PathBuf,
+    w: TraceWriter<std::io::BufWriter<std::fs::File>>,
+    count: u64,
+    error: Option<std::io::Error>,
+}
+
+impl TraceFileSink {
+    /// Creates (or truncates) `path`.
+    pub fn create(path: &Path) -> Result<Self, ReplayError> {
+        let file = std::fs::File::create(path).map_err(|source| ReplayError::Write {
+            path: path.to_owned(),
+            source,
+        })?;
+        Ok(Self {
+            path: path.to_owned(),
+            w: TraceWriter::new(std::io::BufWriter::new(file)),
+            count: 0,
+            error: None,
+        })
+    }
+
+    /// Writes one record (after a write error, nothing more; [`finish`](Self::finish)
+    /// reports it).
+    pub fn push(&mut self, r: TraceRecord) {
+        if self.error.is_some() {
+            return;
+        }
+        match self.w.write(&r) {
+            Ok(()) => self.count += 1,
+            Err(TraceWriteError::Malformed) => {}
+            Err(TraceWriteError::Io(kind)) => self.error = Some(kind.into()),
+        }
+    }
+
+    /// Flushes the file; the number of records written, or the first write error.
+    pub fn finish(mut self) -> Result<u64, ReplayError> {
+        let werr = |source| ReplayError::Write {
+            path: self.path.clone(),
+            source,
+        };
+        if let Some(e) = self.error.take() {
+            return Err(werr(e));
+        }
+        self.w.flush().map_err(werr)?;
+        let path = self.path.clone();
+        self.w
+            .into_inner()
+            .flush()
+            .map_err(|source| ReplayError::Write { path, source })?;
+        Ok(self.count)
+    }
 }
 
 /// Writes records as candump lines.

@@ -14,7 +14,12 @@
 //! refused by name.
 //!
 //! - [`TraceReader`] parses a log; every error names the line and what is wrong, and no
-//!   input makes it panic. [`TraceWriter`] writes the same format back, byte for byte.
+//!   input makes it panic. [`TraceReader::one_bus`] (what [`read_trace`], and so every
+//!   replay, uses) also holds a log to be one bus: a line on another interface than the first
+//!   line's is refused ([`TraceErrorKind::OtherInterface`]), and so is a time stamp more
+//!   than [`MAX_TRACE_GAP_US`] after or before the line before it
+//!   ([`TraceErrorKind::TimeJump`]: one digit too many in a stamp is a valid line
+//!   centuries later, which a replay would otherwise simulate to the end). [`TraceWriter`] writes the same format back, byte for byte.
 //! - [`RecordingBus`] wraps any [`CanBus`] and records every frame sent and received, with
 //!   its time, into a fixed-capacity lock-free SPSC queue that a [`Recorder`] thread drains
 //!   to a file: the RT cycle never does file I/O, never blocks, and counts what it drops.
@@ -34,6 +39,11 @@ use thiserror::Error;
 
 /// Longest line the reader accepts (bytes, newline excluded); candump lines are < 100.
 pub const MAX_LINE: usize = 256;
+
+/// The largest jump of the time stamp between two lines of a log, forward or backward
+/// (µs): 10 s. Our cards send every few milliseconds, so a live bus never falls silent
+/// this long; a longer gap is a corrupted stamp or two logs pasted together.
+pub const MAX_TRACE_GAP_US: u64 = 10_000_000;
 
 /// `CLOCK_REALTIME` now, in µs since the Unix epoch (candump's time base).
 pub fn realtime_us() -> u64 {
@@ -155,6 +165,20 @@ pub enum TraceErrorKind {
     /// More fields than time stamp, interface, frame and direction.
     #[error("unexpected field after the frame")]
     TrailingField,
+    /// The interface differs from the first line's: a log is one bus.
+    #[error("interface differs from the first line's (a trace is one bus)")]
+    OtherInterface,
+    /// The time stamp is more than [`MAX_TRACE_GAP_US`] after or before the line before.
+    #[error(
+        "time stamp jumps from {from_us} µs to {to_us} µs, more than {} s from the line before",
+        MAX_TRACE_GAP_US / 1_000_000
+    )]
+    TimeJump {
+        /// The stamp of the line before (µs).
+        from_us: u64,
+        /// This line's stamp (µs).
+        to_us: u64,
+    },
 }
 
 /// A trace line that could not be read, with its 1-based line number.
@@ -306,6 +330,11 @@ pub struct TraceReader<R> {
     buf: Vec<u8>,
     line: u64,
     failed: bool,
+    /// [`TraceReader::one_bus`]: check interfaces and time jumps.
+    one_bus: bool,
+    /// The previous record's stamp and the first record's interface.
+    prev_us: Option<u64>,
+    iface: Option<heapless::String<16>>,
 }
 
 impl TraceReader<BufReader<File>> {
@@ -323,7 +352,18 @@ impl<R: BufRead> TraceReader<R> {
             buf: Vec::with_capacity(MAX_LINE + 2),
             line: 0,
             failed: false,
+            one_bus: false,
+            prev_us: None,
+            iface: None,
         }
+    }
+
+    /// Also refuses a line on another interface than the first line's
+    /// ([`TraceErrorKind::OtherInterface`]) and a time stamp more than
+    /// [`MAX_TRACE_GAP_US`] from the line before ([`TraceErrorKind::TimeJump`]).
+    pub fn one_bus(mut self) -> Self {
+        self.one_bus = true;
+        self
     }
 
     /// The number of the last line read (1-based; 0 before the first).
@@ -370,7 +410,7 @@ impl<R: BufRead> TraceReader<R> {
             let mut line = &self.buf[..];
             line = line.strip_suffix(b"\n").unwrap_or(line);
             line = line.strip_suffix(b"\r").unwrap_or(line);
-            match parse_line(line) {
+            match parse_line(line).and_then(|r| r.map(|r| self.follows(r)).transpose()) {
                 Ok(Some(r)) => return Ok(Some(r)),
                 Ok(None) => continue,
                 Err(kind) => {
@@ -381,6 +421,29 @@ impl<R: BufRead> TraceReader<R> {
                 }
             }
         }
+    }
+
+    /// Checks a record against the lines before it: the same interface as the first,
+    /// no time jump beyond [`MAX_TRACE_GAP_US`].
+    fn follows(&mut self, r: TraceRecord) -> Result<TraceRecord, TraceErrorKind> {
+        if !self.one_bus {
+            return Ok(r);
+        }
+        match &self.iface {
+            Some(first) if *first != r.iface => return Err(TraceErrorKind::OtherInterface),
+            Some(_) => {}
+            None => self.iface = Some(r.iface.clone()),
+        }
+        if let Some(from_us) = self.prev_us
+            && r.t_us.abs_diff(from_us) > MAX_TRACE_GAP_US
+        {
+            return Err(TraceErrorKind::TimeJump {
+                from_us,
+                to_us: r.t_us,
+            });
+        }
+        self.prev_us = Some(r.t_us);
+        Ok(r)
     }
 
     fn skip_rest_of_line(&mut self) {
@@ -408,13 +471,14 @@ impl<R: BufRead> Iterator for TraceReader<R> {
     }
 }
 
-/// Reads a whole log file into memory (for replay).
+/// Reads a whole log file into memory (for replay), held to be one bus
+/// ([`TraceReader::one_bus`]); the first bad line fails it.
 pub fn read_trace(path: impl AsRef<Path>) -> Result<Vec<TraceRecord>, TraceError> {
     let r = TraceReader::open(path).map_err(|e| TraceError {
         line: 0,
         kind: TraceErrorKind::Io(e.kind()),
     })?;
-    r.collect()
+    r.one_bus().collect()
 }
 
 impl fmt::Display for TraceRecord {

@@ -276,6 +276,9 @@ codes! {
         Inaccurate = 20 => "reached, but outside the tolerance",
         /// The transform of the pose is not rigid (not a rotation).
         NotRigid = 21 => "the pose is not a rigid transform",
+        /// Outside the site's bounds: the walls of the known map, or the knowledge base's
+        /// `[site]` (extent, or a TARGET farther than `max_target_distance_mm`).
+        OutOfBounds = 22 => "outside the site's bounds",
         /// LOCATE: no object (or not the one asked for) was found in both images.
         NoObject = 40 => "no object found in both images",
         /// LOCATE: the camera sends no frame, or none fresh enough.

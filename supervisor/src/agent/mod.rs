@@ -9,8 +9,10 @@
 //!   ([`steps_of`]); it is accepted only when the SA's control mode takes missions, no
 //!   other one runs and every agent its steps need is healthy; each move-gripper target is
 //!   then checked for feasibility with the agents (a CHECK_ONLY request to PLARA, which
-//!   asks PLMRA for a base placement when the point is outside the current workspace)
-//!   before anything moves. Otherwise the one final progress says "Mission impossible" with
+//!   asks PLMRA for a base placement when the point is outside the current workspace),
+//!   each go-to pose against PLMRA's map (a CHECK_ONLY MOVE_BASE), before anything moves;
+//!   go-to poses and move-gripper points outside the knowledge base's `[site]` are refused
+//!   at once ([`check_bounds`], OUT_OF_BOUNDS). Otherwise the one final progress says "Mission impossible" with
 //!   the reason (a [`Detail`] and the agent concerned).
 //! - **Fig. 9.** A reach step is decided once its object is located: PLARA's check says
 //!   in the workspace (the arm alone) or a New Position (PLMRA drives the base there with
@@ -33,7 +35,7 @@ mod steps;
 pub use health::SENSOR_FLAG_HOLD_NS;
 pub use progress::agent_name;
 
-use crate::mission::{Step, steps_of};
+use crate::mission::{Step, check_bounds, steps_of};
 use health::{HEALTH_AGE_NS, Seen, needs, note_flags};
 use iceoryx2::node::Node;
 use nalgebra::Vector3;
@@ -81,6 +83,8 @@ enum Phase {
     /// A feasibility check (CHECK_ONLY to PLARA) of `point` (R_A): of the running step, or,
     /// while `Run::checking` is not done, of a target at acceptance.
     Check { id: u64, point: [f64; 3] },
+    /// At acceptance: a go-to pose checked against PLMRA's map (CHECK_ONLY MOVE_BASE).
+    CheckBase { id: u64 },
     /// A request runs; its report ends this phase.
     Request { to: To, id: u64 },
     /// A reach or move-gripper step: PLMRA drives to the New Position (request `id`).
@@ -423,13 +427,14 @@ impl Supervisor {
         if !matches!(self.mode, ControlMode::Supervisory | ControlMode::Traded) {
             return self.refuse(now, &m, Detail::ModeRefuses, 0);
         }
-        let steps = match steps_of(&m, now) {
-            Ok(s) => s,
-            Err((i, why)) => {
-                tracing::warn!("SA: mission `{}` step {}: {why}", m.name(), i + 1);
-                return self.refuse(now, &m, why, 0);
-            }
-        };
+        let steps =
+            match steps_of(&m, now).and_then(|s| check_bounds(&s, &self.kb.site).map(|()| s)) {
+                Ok(s) => s,
+                Err((i, why)) => {
+                    tracing::warn!("SA: mission `{}` step {}: {why}", m.name(), i + 1);
+                    return self.refuse(now, &m, why, 0);
+                }
+            };
         let mask = steps.iter().fold(0, |a, s| a | needs(s));
         if let Some((who, why)) = self.unhealthy(now, mask) {
             if why == Detail::PeerMissing && now.saturating_sub(self.started_ns) < HEALTH_AGE_NS {
@@ -536,6 +541,7 @@ impl Supervisor {
             Phase::Request { to, id } => self.cancel(now, to, id),
             Phase::BaseFirst { id, .. } => self.cancel(now, To::Plmra, id),
             Phase::Check { id, .. } => self.cancel(now, To::Plara, id),
+            Phase::CheckBase { id } => self.cancel(now, To::Plmra, id),
             Phase::Start | Phase::Wait { .. } | Phase::Paused => {}
         }
     }

@@ -41,7 +41,8 @@ impl Supervisor {
         }
         let step_deadline = self.step_deadline(now);
         match phase {
-            Phase::Paused => {}
+            // Acceptance checks end before the steps run.
+            Phase::Paused | Phase::CheckBase { .. } => {}
             Phase::Start => self.start_step(now, step, step_deadline),
             Phase::Wait { until_ns } => {
                 if now >= until_ns {
@@ -112,12 +113,16 @@ impl Supervisor {
         let started = self.run.as_ref().map_or(now, |r| r.step_started_ns);
         if now.saturating_sub(started) > CHECK_TIMEOUT_NS {
             self.cancel(now, to, id);
+            let who = match to {
+                To::Plara => agent::PLARA,
+                To::Plmra => agent::PLMRA,
+            };
             self.abort(
                 now,
                 MissionState::Failed,
                 Outcome::Timeout,
                 Detail::Deadline,
-                agent::PLARA,
+                who,
             );
         }
     }
@@ -134,7 +139,8 @@ impl Supervisor {
         }
     }
 
-    /// The acceptance checks: each move-gripper target, in order, for feasibility.
+    /// The acceptance checks: each move-gripper target, in order, for feasibility, and
+    /// each go-to pose against PLMRA's map.
     pub(super) fn follow_checks(&mut self, now: u64) {
         let Some(run) = self.run.as_ref() else { return };
         let i = run.checking;
@@ -153,6 +159,35 @@ impl Supervisor {
                     return self.abort(now, MissionState::Impossible, o, why, agent::PLARA);
                 }
                 self.next_check(now);
+            }
+            Phase::CheckBase { id } => {
+                let me = self.sender();
+                let Some(r) = self.plmra.report_for(me, id) else {
+                    return self.check_overdue(now, To::Plmra, id);
+                };
+                if r.outcome != Outcome::Done {
+                    let (o, why) = relayed(&r);
+                    if let Some(run) = &mut self.run {
+                        run.index = i;
+                    }
+                    return self.abort(now, MissionState::Impossible, o, why, agent::PLMRA);
+                }
+                self.next_check(now);
+            }
+            _ if step.action == MissionAction::GoTo => {
+                let p = step.pose();
+                let id = self.request(
+                    now,
+                    To::Plmra,
+                    RequestKind::MoveBase,
+                    &[p.x, p.y, p.theta],
+                    request_option::CHECK_ONLY,
+                    now + CHECK_TIMEOUT_NS,
+                );
+                if let Some(run) = &mut self.run {
+                    run.phase = Phase::CheckBase { id };
+                    run.step_started_ns = now;
+                }
             }
             _ if step.action == MissionAction::MoveGripper && step.frame == FrameRef::Absolute => {
                 let p = step.point();

@@ -49,7 +49,7 @@ pub struct Operators {
 impl Operators {
     /// Reads and checks an operators file.
     pub fn load(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path)
+        let text = rt_core::config::read_text(path)
             .with_context(|| format!("reading the operators file {}", path.display()))?;
         Self::parse(&text).with_context(|| format!("operators file {}", path.display()))
     }
