@@ -652,11 +652,12 @@ fn print_status(c: &mut Console) {
     }
     if let Some(t) = &c.last_truth {
         println!(
-            "plant truth x {:+.3} y {:+.3} θ {:+7.2}°  clearance {:.3} m  contacts {}",
+            "plant truth x {:+.3} y {:+.3} θ {:+7.2}°  clearance {:.3} m (smallest {:.3} m)  contacts {}",
             t.base_pose[0],
             t.base_pose[1],
             t.base_pose[2].to_degrees(),
             t.clearance,
+            t.min_clearance,
             t.contacts
         );
     }
@@ -1147,7 +1148,8 @@ fn sim(
     // The mission runs on its own thread so that the children are watched all along.
     let mut mission_thread = mission.map(|m| {
         let robot = robot.to_string();
-        std::thread::spawn(move || supervisor::cli::run_mission(&robot, &m))
+        let stop = stop.clone();
+        std::thread::spawn(move || supervisor::cli::run_mission(&robot, &m, &stop))
     });
     let mut watch = Watch::open(robot, kb)?;
     println!(
