@@ -15,7 +15,7 @@ use rt_core::config::KnowledgeBase;
 use rt_core::config::RestartPolicy;
 use rt_core::frames::{Report, Request, request_option};
 use rt_core::odometry::Pose2;
-use rt_core::requests::{ArmCmdKind, FrameRef, Outcome, RequestKind};
+use rt_core::requests::{ArmCmdKind, BaseCmdKind, FrameRef, Outcome, RequestKind};
 use std::ffi::OsString;
 use std::os::unix::process::CommandExt;
 use std::path::PathBuf;
