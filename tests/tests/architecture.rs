@@ -44,6 +44,11 @@ const ALLOWED: &[(&str, &[&str])] = &[
         "benches",
         &["rt-core", "operative", "sim-plant", "harness", "gateway"],
     ),
+    // The fuzz targets drive every decoder of outside input, wherever it lives.
+    (
+        "fuzz-targets",
+        &["rt-core", "operative", "harness", "supervisor", "gateway"],
+    ),
 ];
 
 /// Outside crates only one workspace crate may pull in.

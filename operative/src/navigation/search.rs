@@ -121,11 +121,11 @@ impl LocalSearch {
         let n = SEARCH_SIDE as i64;
         for k in 0..self.path_len {
             let p = self.path[k];
-            let cx = (p.x / SEARCH_CELL).floor() as i64 - self.origin[0];
-            let cy = (p.y / SEARCH_CELL).floor() as i64 - self.origin[1];
+            let cx = ((p.x / SEARCH_CELL).floor() as i64).saturating_sub(self.origin[0]);
+            let cy = ((p.y / SEARCH_CELL).floor() as i64).saturating_sub(self.origin[1]);
             for dy in -2..=2 {
                 for dx in -2..=2 {
-                    let (x, y) = (cx + dx, cy + dy);
+                    let (x, y) = (cx.saturating_add(dx), cy.saturating_add(dy));
                     if x >= 0 && y >= 0 && x < n && y < n {
                         self.corridor[(y * n + x) as usize] = true;
                     }
@@ -136,8 +136,8 @@ impl LocalSearch {
 
     /// Whether (x, y) (R_A) lies near the previous path.
     fn in_corridor(&self, x: f64, y: f64) -> bool {
-        let cx = (x / SEARCH_CELL).floor() as i64 - self.origin[0];
-        let cy = (y / SEARCH_CELL).floor() as i64 - self.origin[1];
+        let cx = ((x / SEARCH_CELL).floor() as i64).saturating_sub(self.origin[0]);
+        let cy = ((y / SEARCH_CELL).floor() as i64).saturating_sub(self.origin[1]);
         let n = SEARCH_SIDE as i64;
         cx >= 0 && cy >= 0 && cx < n && cy < n && self.corridor[(cy * n + cx) as usize]
     }
@@ -151,8 +151,8 @@ impl LocalSearch {
 
     /// Closed-set key of a pose, if inside the window.
     fn key(&self, x: f64, y: f64, theta: f64) -> Option<usize> {
-        let cx = (x / SEARCH_CELL).floor() as i64 - self.origin[0];
-        let cy = (y / SEARCH_CELL).floor() as i64 - self.origin[1];
+        let cx = ((x / SEARCH_CELL).floor() as i64).saturating_sub(self.origin[0]);
+        let cy = ((y / SEARCH_CELL).floor() as i64).saturating_sub(self.origin[1]);
         let n = SEARCH_SIDE as i64;
         if cx < 0 || cy < 0 || cx >= n || cy >= n {
             return None;
@@ -274,8 +274,8 @@ impl NavCore {
             sr.generation = sr.generation.wrapping_add(1).max(1);
             let half = (SEARCH_SIDE / 2) as i64;
             sr.origin = [
-                (pose.x / SEARCH_CELL).floor() as i64 - half,
-                (pose.y / SEARCH_CELL).floor() as i64 - half,
+                ((pose.x / SEARCH_CELL).floor() as i64).saturating_sub(half),
+                ((pose.y / SEARCH_CELL).floor() as i64).saturating_sub(half),
             ];
             sr.mark_corridor();
             sr.start = [pose.x, pose.y];
@@ -456,5 +456,28 @@ impl NavCore {
         } else {
             (x - target.x).hypot(y - target.y)
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Poses however far are outside the search window, never an overflow.
+    #[test]
+    fn a_far_pose_is_outside_the_window() {
+        let mut s = LocalSearch::new();
+        s.origin = [-32, -32];
+        assert_eq!(s.key(1e300, -1e300, 0.0), None);
+        assert!(!s.in_corridor(-4.4e280, 1e58));
+        s.path[0] = Pose2 {
+            x: 1e300,
+            y: -1e300,
+            theta: 0.0,
+        };
+        s.path_len = 1;
+        s.mark_corridor();
+        assert!(!s.corridor.iter().any(|&c| c));
+        assert!(s.key(0.0, 0.0, 0.0).is_some());
     }
 }

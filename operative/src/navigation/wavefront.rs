@@ -157,10 +157,11 @@ impl Wavefront {
         }
     }
 
-    /// The grid cell of a world position in a grid at `origin`, if inside.
+    /// The grid cell of a world position in a grid at `origin`, if inside; a position
+    /// however far (a target 1e280 m away) is outside, never an overflow.
     pub(super) fn cell(origin: [i64; 2], x: f64, y: f64) -> Option<usize> {
-        let cx = (x / GRID_CELL).floor() as i64 - origin[0];
-        let cy = (y / GRID_CELL).floor() as i64 - origin[1];
+        let cx = ((x / GRID_CELL).floor() as i64).saturating_sub(origin[0]);
+        let cy = ((y / GRID_CELL).floor() as i64).saturating_sub(origin[1]);
         let n = GRID_CELLS as i64;
         (cx >= 0 && cx < n && cy >= 0 && cy < n).then(|| (cy * n + cx) as usize)
     }
@@ -178,7 +179,10 @@ impl Wavefront {
     fn start(&mut self, pose: Pose2, target: Pose2, map: &LocalMap) {
         let half = (GRID_CELLS / 2) as i64;
         let centre = LocalMap::world_cell(pose.x, pose.y);
-        self.origin = [centre[0] - half, centre[1] - half];
+        self.origin = [
+            centre[0].saturating_sub(half),
+            centre[1].saturating_sub(half),
+        ];
         self.target = [target.x, target.y];
         for i in 0..GRID_CELLS * GRID_CELLS {
             let w = [
@@ -435,8 +439,8 @@ impl Wavefront {
         let (gx, gy) = (x / GRID_CELL - 0.5, y / GRID_CELL - 0.5);
         let (fx, fy) = (gx.floor(), gy.floor());
         let (cx, cy) = (
-            fx as i64 - self.ready_origin[0],
-            fy as i64 - self.ready_origin[1],
+            (fx as i64).saturating_sub(self.ready_origin[0]),
+            (fy as i64).saturating_sub(self.ready_origin[1]),
         );
         let n = GRID_CELLS as i64;
         if cx < 0 || cy < 0 || cx + 1 >= n || cy + 1 >= n {
@@ -484,5 +488,32 @@ impl Wavefront {
         let low = v(i) + a * (v(i + 1) - v(i));
         let high = v(i + GRID_CELLS) + a * (v(i + GRID_CELLS + 1) - v(i + GRID_CELLS));
         (low + b * (high - low)) * (GRID_CELL / f64::from(CHAMFER_STRAIGHT))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A position however far (a fuzzed TARGET of 1e280 m reached the planner) is off the
+    /// grid, never an arithmetic overflow in the RT cycle.
+    #[test]
+    fn a_far_position_is_off_the_grid() {
+        for origin in [[-64, -64], [i64::MIN, i64::MAX], [i64::MAX, i64::MIN]] {
+            for (x, y) in [
+                (4.356e280, 1.255e58),
+                (-1e300, 1e300),
+                (f64::MAX, f64::MIN),
+                (f64::NAN, 0.0),
+            ] {
+                let _ = Wavefront::cell(origin, x, y);
+            }
+        }
+        assert_eq!(Wavefront::cell([-64, -64], 4.356e280, 0.0), None);
+        assert_eq!(Wavefront::cell([-64, -64], -1e300, 0.0), None);
+        assert_eq!(Wavefront::cell([-64, -64], 0.0, 0.0), Some(64 * 128 + 64));
+        let mut w = Wavefront::new(0.1, 0.3);
+        w.ready_origin = [i64::MIN + 1, i64::MAX - 1];
+        assert_eq!(w.interpolate(|_| 0.0, 1e300, -1e300), None);
     }
 }
