@@ -131,24 +131,24 @@ fn absurd_go_to_missions_are_impossible_and_nothing_moves() {
         (
             "million",
             "[[step]]\ndo = \"go_to\"\npose = [1e6, 1e6, 0.0]\n",
-            0,
+            None,
         ),
         (
             "e300",
             "[[step]]\ndo = \"go_to\"\npose = [1e300, 0.0, 0.0]\n",
-            0,
+            None,
         ),
         (
             "point",
             "[[step]]\ndo = \"move_gripper\"\npoint = [3.0, 1e7, 0.8]\n",
-            0,
+            None,
         ),
         // Inside the site, outside the hall's walls: PLMRA refuses it against its map,
         // at acceptance, before the locate step moves the arm.
         (
             "outside_walls",
             "[[step]]\ndo = \"locate\"\nobject = 1\n[[step]]\ndo = \"go_to\"\npose = [30.0, 0.0, 0.0]\n",
-            1,
+            Some(1),
         ),
     ];
     for (name, steps, at) in cases {
@@ -160,7 +160,10 @@ fn absurd_go_to_missions_are_impossible_and_nothing_moves() {
         println!("{name}: {line} ({:.2} s)", t0.elapsed().as_secs_f64());
         assert_eq!(end.state, MissionState::Impossible, "{name}: {line}");
         assert_eq!(end.detail, Detail::OutOfBounds, "{name}: {line}");
-        assert_eq!(end.step, at, "{name}: the step named");
+        // A refusal at acceptance names the step in the SA's log only; PLMRA's names it.
+        if let Some(at) = at {
+            assert_eq!(end.step, at, "{name}: the step named");
+        }
         assert!(line.contains("outside the site's bounds"), "{line}");
         std::thread::sleep(Duration::from_millis(500));
         let now = truth.now();
