@@ -275,6 +275,9 @@ pub fn main_with_args(args: Vec<OsString>) -> Result<()> {
             let out = c.drive(target, Duration::from_secs_f64(timeout), |s| {
                 println!("{}", console::base_line(s))
             })?;
+            if let Some(r) = &c.last_report {
+                println!("{}", console::report_line(r));
+            }
             report(out, "base")
         }
         Cmd::Arm {

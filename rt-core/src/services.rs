@@ -245,8 +245,20 @@ pub fn node(name: &str) -> Result<Node<Ipc>, ServiceError> {
     node_in(name, site_from_env().as_deref())
 }
 
+/// Creates an iceoryx2 node in the domain named by [`SITE_ENV`] without sweeping dead
+/// nodes first: for a tool whose start-up is on a deadline (`robot estop`).
+pub fn node_without_cleanup(name: &str) -> Result<Node<Ipc>, ServiceError> {
+    build_node(name, site_from_env().as_deref())
+}
+
 /// Creates an iceoryx2 node in the given domain (`None`: the default domain).
 pub fn node_in(name: &str, domain: Option<&str>) -> Result<Node<Ipc>, ServiceError> {
+    let node = build_node(name, domain)?;
+    let _ = node.try_cleanup_dead_nodes();
+    Ok(node)
+}
+
+fn build_node(name: &str, domain: Option<&str>) -> Result<Node<Ipc>, ServiceError> {
     static QUIET: std::sync::Once = std::sync::Once::new();
     QUIET.call_once(quiet_iceoryx2);
     let node_name: NodeName = name.try_into().map_err(|e| err("node", name, e))?;
@@ -256,9 +268,7 @@ pub fn node_in(name: &str, domain: Option<&str>) -> Result<Node<Ipc>, ServiceErr
     if let Some(d) = domain {
         builder = builder.config(&domain_config(d)?);
     }
-    let node = builder.create::<Ipc>().map_err(|e| err("node", name, e))?;
-    let _ = node.try_cleanup_dead_nodes();
-    Ok(node)
+    builder.create::<Ipc>().map_err(|e| err("node", name, e))
 }
 
 fn open_service<T: Topic>(

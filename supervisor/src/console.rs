@@ -66,6 +66,14 @@ struct CommandPorts {
     plmra: Pub<Request>,
 }
 
+/// A console's first sequence number: the time it opened (ns). Every console process
+/// sends as `agent::CONSOLE`, and a layer refuses a sequence number equal to the last one
+/// it took from that sender, so two tools run one after the other must not both start
+/// at 1.
+fn first_seq() -> u64 {
+    now_ns()
+}
+
 /// What a watching console says when asked to command.
 const WATCHING: &str = "this console was opened to watch (Console::watch): it sends no commands";
 
@@ -139,7 +147,7 @@ impl Console {
                 status: services::subscriber::<PlmraStatusTopic>(&node, robot)?,
             },
             _node: node,
-            seq: 0,
+            seq: first_seq(),
             last_report: None,
             last_base: None,
             last_arm: None,
@@ -578,29 +586,51 @@ pub struct StopSeen {
     pub first_send_ns: u64,
 }
 
-/// The few ports `robot estop|stop|reset` needs (two command publishers, two state
-/// subscribers), opened fast: the stop tool's whole start-up.
+/// The few ports `robot estop|stop|reset` needs (two command publishers, then two state
+/// subscribers), opened fast: the stop tool's whole start-up. The publishers open first
+/// and the command goes out before the subscribers open.
 pub struct StopSender {
-    _node: iceoryx2::node::Node<Ipc>,
+    node: iceoryx2::node::Node<Ipc>,
+    robot: String,
     base_cmd: Pub<BaseCommand>,
     arm_cmd: Pub<ArmCommand>,
-    base_state: Sub<BaseState>,
-    arm_state: Sub<ArmState>,
     seq: u64,
 }
 
 impl StopSender {
-    /// Opens the ports on `robot`'s services.
+    /// Opens the command ports on `robot`'s services.
     pub fn open(robot: &str) -> Result<Self> {
-        let node = services::node(&format!("stop-{}", std::process::id()))?;
+        // No sweep of dead nodes first: the layers' own processes do that.
+        let node = services::node_without_cleanup(&format!("stop-{}", std::process::id()))?;
         Ok(Self {
             base_cmd: services::publisher::<BaseCommandTopic>(&node, robot)?,
             arm_cmd: services::publisher::<ArmCommandTopic>(&node, robot)?,
-            base_state: services::subscriber::<BaseStateTopic>(&node, robot)?,
-            arm_state: services::subscriber::<ArmStateTopic>(&node, robot)?,
-            _node: node,
-            seq: 0,
+            node,
+            robot: robot.to_owned(),
+            seq: first_seq(),
         })
+    }
+
+    fn send(&mut self, base: Option<u32>, arm: Option<u32>) -> Result<()> {
+        self.seq += 1;
+        let header = Header::new(agent::CONSOLE, self.seq, now_ns());
+        if let Some(kind) = base {
+            let cmd = BaseCommand {
+                header,
+                kind,
+                ..Default::default()
+            };
+            services::publish(&self.base_cmd, cmd).context("publishing a base command")?;
+        }
+        if let Some(kind) = arm {
+            let cmd = ArmCommand {
+                header,
+                kind,
+                ..Default::default()
+            };
+            services::publish(&self.arm_cmd, cmd).context("publishing an arm command")?;
+        }
+        Ok(())
     }
 
     /// Sends `kind` to both layers every [`STOP_RESEND`] (a new publisher's first samples
@@ -616,31 +646,18 @@ impl StopSender {
         let (base, arm) = kind.codes();
         let first = now_ns();
         let begun = Instant::now();
+        self.send(Some(base), Some(arm))?;
         let mut seen = StopSeen {
             first_send_ns: first.saturating_sub(start_ns),
             ..StopSeen::default()
         };
+        let base_state: Sub<BaseState> =
+            services::subscriber::<BaseStateTopic>(&self.node, &self.robot)?;
+        let arm_state: Sub<ArmState> =
+            services::subscriber::<ArmStateTopic>(&self.node, &self.robot)?;
+        let after = |stamp: u64| stamp >= first;
         loop {
-            self.seq += 1;
-            let header = Header::new(agent::CONSOLE, self.seq, now_ns());
-            if seen.base_ns.is_none() {
-                let cmd = BaseCommand {
-                    header,
-                    kind: base,
-                    ..Default::default()
-                };
-                services::publish(&self.base_cmd, cmd).context("publishing a base command")?;
-            }
-            if seen.arm_ns.is_none() {
-                let cmd = ArmCommand {
-                    header,
-                    kind: arm,
-                    ..Default::default()
-                };
-                services::publish(&self.arm_cmd, cmd).context("publishing an arm command")?;
-            }
-            let after = |stamp: u64| stamp >= first;
-            while let Ok(Some(s)) = self.base_state.receive() {
+            while let Ok(Some(s)) = base_state.receive() {
                 let s = *s.payload();
                 if seen.base_ns.is_none()
                     && after(s.header.stamp_ns)
@@ -649,7 +666,7 @@ impl StopSender {
                     seen.base_ns = Some(s.header.stamp_ns.saturating_sub(start_ns));
                 }
             }
-            while let Ok(Some(s)) = self.arm_state.receive() {
+            while let Ok(Some(s)) = arm_state.receive() {
                 let s = *s.payload();
                 if seen.arm_ns.is_none()
                     && after(s.header.stamp_ns)
@@ -662,6 +679,10 @@ impl StopSender {
                 return Ok(seen);
             }
             std::thread::sleep(STOP_RESEND);
+            self.send(
+                seen.base_ns.is_none().then_some(base),
+                seen.arm_ns.is_none().then_some(arm),
+            )?;
         }
     }
 }
