@@ -15,7 +15,7 @@ use rt_core::config::KnowledgeBase;
 use rt_core::config::RestartPolicy;
 use rt_core::frames::{Report, Request, request_option};
 use rt_core::odometry::Pose2;
-use rt_core::requests::{ArmCmdKind, BaseCmdKind, FrameRef, Outcome, RequestKind};
+use rt_core::requests::{ArmCmdKind, FrameRef, Outcome, RequestKind};
 use std::ffi::OsString;
 use std::os::unix::process::CommandExt;
 use std::path::PathBuf;
@@ -777,6 +777,9 @@ struct Watch {
     /// show it latched in a state stamped after it.
     estop_since: Option<u64>,
     last_estop: Instant,
+    /// The e-stop's own publishers: the launcher's status console only watches and takes
+    /// no command slot, so it cannot send one.
+    stop: console::StopSender,
 }
 
 impl Watch {
@@ -786,20 +789,22 @@ impl Watch {
             timeout: Duration::from_secs_f64(kb.launcher.heartbeat_timeout),
             estop_since: None,
             last_estop: Instant::now(),
+            stop: console::StopSender::open(robot)?,
         })
     }
 
     /// A fault: base and arm get a latched e-stop from now on.
-    fn fault(&mut self, c: &mut Console) {
+    fn fault(&mut self) {
         if self.estop_since.is_none() {
             self.estop_since = Some(rt_core::cycle::now_ns());
         }
-        self.send_estop(c);
+        self.send_estop();
     }
 
-    fn send_estop(&mut self, c: &mut Console) {
-        let _ = c.send_base(BaseCmdKind::Estop.code());
-        let _ = c.send_arm(ArmCmdKind::Estop.code());
+    fn send_estop(&mut self) {
+        if let Err(e) = self.stop.send_estop() {
+            eprintln!("LAUNCHER: the e-stop could not be sent: {e:#}");
+        }
         self.last_estop = Instant::now();
     }
 
@@ -830,7 +835,7 @@ impl Watch {
                     };
                     if !web || failed {
                         // A process of the robot is gone: stop it safely first.
-                        self.fault(c);
+                        self.fault();
                     }
                     if restart {
                         let limit = match policy {
@@ -887,7 +892,7 @@ impl Watch {
                             any_hung = true;
                             if ch.hung.is_none() {
                                 ch.hung = Some(now);
-                                self.fault(c);
+                                self.fault();
                                 println!(
                                     "LIVENESS: {} is HUNG: no {} for {:.0} ms (stopped, hung or starved); e-stop latched on base and arm: nothing moves until `robot reset`",
                                     ch.name,
@@ -926,7 +931,7 @@ impl Watch {
                 self.estop_since = None;
                 println!("LAUNCHER: e-stop latched on base and arm (robot reset to release)");
             } else if self.last_estop.elapsed() >= ESTOP_REPEAT {
-                self.send_estop(c);
+                self.send_estop();
             }
         }
         outcome

@@ -602,12 +602,30 @@ pub fn parse_toml<T: serde::de::DeserializeOwned>(
     serde_path_to_error::deserialize(de).map_err(|e| {
         let key = e.path().to_string();
         let inner = e.into_inner();
+        // The key path can name only the table (`step[2]`); the span names the value.
+        let reason = match inner.span() {
+            Some(span) => format!("{} ({})", inner.message(), line_column(text, span.start)),
+            None => inner.message().to_owned(),
+        };
         ConfigError {
             file: file.to_owned(),
             key: if key == "." { String::new() } else { key },
-            reason: inner.message().to_owned(),
+            reason,
         }
     })
+}
+
+/// "line L, column C" of byte offset `at` of `text` (both from 1, columns in characters).
+fn line_column(text: &str, at: usize) -> String {
+    let at = at.min(text.len());
+    let at = (0..=at)
+        .rev()
+        .find(|&i| text.is_char_boundary(i))
+        .unwrap_or(0);
+    let before = &text[..at];
+    let line = 1 + before.matches('\n').count();
+    let column = 1 + before.rsplit('\n').next().map_or(0, |l| l.chars().count());
+    format!("line {line}, column {column}")
 }
 
 /// Collects the first validation error (later checks still run but are not reported):
@@ -1807,6 +1825,24 @@ mod tests {
             "{e}"
         );
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_wrong_type_names_the_line_of_the_value() {
+        #[derive(serde::Deserialize, Debug)]
+        #[allow(dead_code)]
+        struct Step {
+            offset: [f64; 3],
+        }
+        #[derive(serde::Deserialize, Debug)]
+        #[allow(dead_code)]
+        struct F {
+            step: Vec<Step>,
+        }
+        let text = "[[step]]\noffset = [0, 0, 1]\n\n[[step]]\noffset = inf\n";
+        let e = parse_toml::<F>(text, Path::new("m.toml")).unwrap_err();
+        assert!(e.key.starts_with("step[1]"), "{e}");
+        assert!(e.reason.contains("line 5, column 10"), "{e}");
     }
 
     #[test]

@@ -633,6 +633,14 @@ impl StopSender {
         Ok(())
     }
 
+    /// Sends one ESTOP to both layers (the launcher's liveness watch repeats it itself).
+    pub fn send_estop(&mut self) -> Result<()> {
+        self.send(
+            Some(BaseCmdKind::Estop.code()),
+            Some(ArmCmdKind::Estop.code()),
+        )
+    }
+
     /// Sends `kind` to both layers every [`STOP_RESEND`] (a new publisher's first samples
     /// can go before the layers connect to it) until each layer publishes a state stamped
     /// after the first send that shows it taken, or `timeout` passes; `start_ns` is the

@@ -3,6 +3,7 @@
 //! the published frames with timeouts.
 
 use rt_core::services::{self, Ipc, Sub, Topic};
+use std::os::unix::process::CommandExt;
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
@@ -281,6 +282,8 @@ impl Hog {
             .args(["--cpu", &workers.to_string(), "--quiet"])
             .stdin(Stdio::null())
             .stdout(Stdio::null())
+            // Its own process group, so that dropping the hog ends every worker.
+            .process_group(0)
             .spawn()
             .unwrap_or_else(|e| {
                 panic!("the CPU hog needs stress-ng (apt-get install stress-ng): {e}")
@@ -300,9 +303,9 @@ impl Hog {
 impl Drop for Hog {
     fn drop(&mut self) {
         // stress-ng's workers follow their parent on SIGTERM.
-        // SAFETY: kill(2) on our own child.
+        // SAFETY: kill(2) on the process group of our own child.
         unsafe {
-            libc::kill(self.child.id() as i32, libc::SIGTERM);
+            libc::kill(-(self.child.id() as i32), libc::SIGTERM);
         }
         let start = Instant::now();
         while start.elapsed() < Duration::from_secs(5) {
@@ -311,7 +314,10 @@ impl Drop for Hog {
             }
             std::thread::sleep(Duration::from_millis(20));
         }
-        let _ = self.child.kill();
+        // SAFETY: kill(2) on the process group of our own child.
+        unsafe {
+            libc::kill(-(self.child.id() as i32), libc::SIGKILL);
+        }
         let _ = self.child.wait();
     }
 }

@@ -15,7 +15,6 @@ use rt_core::cycle::now_ns;
 use rt_core::frames::{BaseState, Header, LinkStatus, agent, link_state};
 use rt_core::services::{self, BaseStateTopic, LinkStatusTopic, Sub};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -286,16 +285,10 @@ fn loss_under_hog(pair: &Pair, d: Duration) -> (u64, u64) {
     let tx = publish_states(pair.robot.clone(), stop.clone(), sent.clone());
     std::thread::sleep(Duration::from_secs(1));
     let (s0, g0) = (sent.load(Ordering::Relaxed), got.load(Ordering::Relaxed));
-    let mut hog: Child = Command::new("stress-ng")
-        .args(["--cpu", "4", "--timeout", &format!("{}s", d.as_secs() + 5)])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("stress-ng (Debian package stress-ng) must be installed");
+    let hog = system_tests::Hog::twice_the_cores();
     std::thread::sleep(d);
     let (s1, g1) = (sent.load(Ordering::Relaxed), got.load(Ordering::Relaxed));
-    let _ = hog.kill();
-    let _ = hog.wait();
+    drop(hog);
     stop.store(true, Ordering::Relaxed);
     let _ = tx.join();
     let _ = rx.join();

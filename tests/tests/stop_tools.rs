@@ -14,8 +14,7 @@ use rt_core::frames::{ArmState, BaseState, status};
 use rt_core::requests::MissionState;
 use rt_core::services::{self, ArmStateTopic, BaseStateTopic};
 use std::net::{TcpListener, TcpStream};
-use std::os::unix::process::CommandExt;
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
@@ -208,45 +207,6 @@ fn tool(robot: &str, args: &[&str], timeout: Duration) -> (bool, String) {
     (out.status.success(), text)
 }
 
-/// `stress-ng --cpu 4` at normal priority in its own process group (killed on drop).
-struct Hog(Child);
-
-impl Hog {
-    fn start() -> Option<Self> {
-        match Command::new("stress-ng")
-            .args(["--cpu", "4", "--timeout", "600s", "--quiet"])
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .process_group(0)
-            .spawn()
-        {
-            Ok(c) => Some(Self(c)),
-            Err(e) => {
-                let msg = format!(
-                    "stress-ng is needed for the hog phase (`apt-get install -y stress-ng`): {e}"
-                );
-                assert!(
-                    std::env::var_os("ROBUTER_REQUIRE_STRESS").is_none(),
-                    "{msg}"
-                );
-                println!("SKIPPED the hog phase: {msg}");
-                None
-            }
-        }
-    }
-}
-
-impl Drop for Hog {
-    fn drop(&mut self) {
-        // SAFETY: kill(2) on the process group of our own child.
-        unsafe {
-            libc::kill(-(self.0.id() as i32), libc::SIGKILL);
-        }
-        let _ = self.0.wait();
-    }
-}
-
 /// One phase: ROUNDS × (estop, measured; reset, measured), then stop, status and a short
 /// drive; the e-stop latencies (ms from the command's start to both layers latched).
 fn phase(robot: &str, latch: &Latch, label: &str, target: [f64; 3]) -> Vec<f64> {
@@ -383,7 +343,7 @@ fn the_shell_stop_tools_work_while_the_readme_main_job_runs() {
 #[ignore = "the 50 ms target is missed under the hog (76-247 ms measured): run with --ignored"]
 fn the_shell_stop_tools_work_while_the_readme_main_job_runs_under_a_cpu_hog() {
     let (_procs, latch, robot, start, moved) = main_job("stophog");
-    let Some(_hog) = Hog::start() else { return };
+    let _hog = system_tests::Hog::twice_the_cores();
     std::thread::sleep(Duration::from_secs(2));
     let half = [
         (start[0] + moved[0]) / 2.0,

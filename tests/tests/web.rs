@@ -990,13 +990,8 @@ fn the_page_estop_is_live_without_a_login_and_while_reconnecting_and_the_drive_f
 
         // Under a CPU hog at normal priority (twice the cores): the page keeps control
         // (the lease is kept by the socket's traffic) and the rate it shows is true.
-        if let Ok(mut hog) = std::process::Command::new("stress-ng")
-            .args(["--cpu", "4", "--timeout", "60s", "--quiet"])
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .process_group(0)
-            .spawn()
         {
+            let hog = system_tests::Hog::twice_the_cores();
             let start = Instant::now();
             let (mut samples, mut lost, mut rates) = (0, 0, Vec::new());
             while start.elapsed() < Duration::from_secs(20) {
@@ -1009,11 +1004,7 @@ fn the_page_estop_is_live_without_a_login_and_while_reconnecting_and_the_drive_f
                 rates.push(s[2].as_f64().unwrap_or(0.0));
                 tokio::time::sleep(Duration::from_millis(250)).await;
             }
-            // SAFETY: kill(2) on the process group of our own child.
-            unsafe {
-                libc::kill(-(hog.id() as i32), libc::SIGKILL);
-            }
-            let _ = hog.wait();
+            drop(hog);
             rates.sort_by(f64::total_cmp);
             println!(
                 "stress-ng --cpu 4, 20 s: control lost in {lost} of {samples} samples; state updates shown min {:.1} / max {:.1} /s (25 published)",
@@ -1023,9 +1014,6 @@ fn the_page_estop_is_live_without_a_login_and_while_reconnecting_and_the_drive_f
             assert!(rates[rates.len() - 1] <= 27.0, "the page over-reads the state rate");
             let log = log_lines(&a).await;
             assert!(!log.iter().any(|l| l.contains("lost control")), "{log:#?}");
-        } else {
-            assert!(std::env::var_os("ROBUTER_REQUIRE_STRESS").is_none(), "stress-ng is needed");
-            println!("SKIPPED the hog part: stress-ng is needed (`apt-get install -y stress-ng`)");
         }
         a.close().await.unwrap();
     });
