@@ -402,9 +402,13 @@ fn priorities_are_shown_and_granted_and_a_hung_web_console_stops_the_robot() {
         eprintln!("{l}");
     }
     for who in ["PLMRA", "PLARA", "SA", "web console bridge"] {
+        // Each process prints its own line when it starts: wait for each, not only the first.
+        let pat = format!("{who}: SCHED_");
+        let _ = sim.wait_line(&pat, Duration::from_secs(30));
+        let text = sim.text();
         let line = text
             .lines()
-            .find(|l| l.contains(&format!("{who}: SCHED_")))
+            .find(|l| l.contains(&pat))
             .unwrap_or_else(|| panic!("no start line for {who}:\n{text}"));
         // Root on this machine: SCHED_FIFO is granted, below the loops' 79 and 80.
         assert!(
