@@ -855,7 +855,6 @@ async fn log_lines(c: &Client) -> Vec<String> {
 }
 
 #[test]
-#[ignore = "unfinished: passes the login-page e-stop, the mode gating and the refused-hold log, then fails at the socket-down step (the page showed `sent`, not `NOT SENT`): run with --ignored"]
 fn the_page_estop_is_live_without_a_login_and_while_reconnecting_and_the_drive_follows_the_mode() {
     let Some((chromium, chromedriver)) = browser() else {
         return;
@@ -960,9 +959,14 @@ fn the_page_estop_is_live_without_a_login_and_while_reconnecting_and_the_drive_f
 
         // The socket drops: a message it cannot send is shown as not sent, and the e-stop
         // goes anyway (POST /estop), while the page reconnects.
-        js(&a, "window.robuter.ws.close(); return true").await;
-        a.find(Locator::Id("stopbase")).await.unwrap().click().await.unwrap();
-        let reply = js(&a, "return document.getElementById('reply').textContent").await;
+        // Close and click in one script: the page reconnects within milliseconds on this
+        // machine, faster than a WebDriver click, so the click must come while it is down.
+        let reply = js(
+            &a,
+            "window.robuter.ws.close(); document.getElementById('stopbase').click(); \
+             return document.getElementById('reply').textContent",
+        )
+        .await;
         println!("a stop while the socket is down: {reply}");
         assert!(reply.as_str().unwrap().contains("NOT SENT"), "{reply}");
         assert!(js(&a, "return window.robuter.unsent").await.as_u64().unwrap() >= 1);
