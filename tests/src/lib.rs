@@ -8,6 +8,13 @@ use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
+/// Serialises the tests of one test binary that start a whole robot (2 cores: two robots
+/// at once would measure each other); a test that panicked does not poison it.
+pub fn serial() -> std::sync::MutexGuard<'static, ()> {
+    static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 /// A robot id unique to this test process and call, so parallel tests never share services.
 pub fn unique_robot(tag: &str) -> String {
     static N: AtomicU32 = AtomicU32::new(0);

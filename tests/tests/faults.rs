@@ -25,23 +25,17 @@ use rt_core::services::{
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
-use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 use supervisor::mission::MissionFile;
 use system_tests::{
     Figures, Hog, Proc, Rng, SIGCONT, SIGINT, SIGKILL, SIGSTOP, WebClient, alive, children_of,
-    fault_runs, fifo_thread, free_tcp_port, random_frame, rss_bytes, signal_pid, unique_robot,
+    fault_runs, fifo_thread, free_tcp_port, random_frame, rss_bytes, serial, signal_pid,
+    unique_robot,
 };
 
 /// The `robot` binary (launcher and every role), built for the tests.
 const ROBOT: &str = env!("CARGO_BIN_EXE_robot-test");
-
-static SERIAL: Mutex<()> = Mutex::new(());
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
-}
 
 /// Issue 18's target: a hung child detected and the robot stopped within 1 s. Asserted
 /// with a margin for this loaded 2-core machine; the figure is printed.

@@ -16,21 +16,14 @@ use rt_core::frames::{BaseState, Header, LinkStatus, agent, link_state};
 use rt_core::services::{self, BaseStateTopic, LinkStatusTopic, Sub};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
-use system_tests::{Proc, node_in, unique_robot};
+use system_tests::{Proc, node_in, serial, unique_robot};
 
 const ROBOT: &str = env!("CARGO_BIN_EXE_robot-test");
 
 /// The old gateway settings: the normal scheduler, the iceoryx2 side read every 1 ms.
 const OLD: &[(&str, &str)] = &[("idle_max_us = 10000", "idle_max_us = 1000\npriority = 0")];
-
-static SERIAL: Mutex<()> = Mutex::new(());
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
-}
 
 struct Pair {
     dir: PathBuf,

@@ -13,10 +13,9 @@ use rt_core::services::{self, BaseStateTopic, BaseStatusTopic, PlantTruthTopic, 
 use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::Mutex;
 use std::time::{Duration, Instant};
 use supervisor::console::Console;
-use system_tests::{SIGKILL, node, unique_robot, wait_for};
+use system_tests::{SIGKILL, node, serial, unique_robot, wait_for};
 
 /// The `robot` binary (launcher and every role), built for the tests.
 const ROBOT: &str = env!("CARGO_BIN_EXE_robot-test");
@@ -27,12 +26,6 @@ const SIGCONT: i32 = libc::SIGCONT;
 /// A hung child must be reported, and the robot at a standstill, within this (the
 /// issue's target is 1 s; the assertion leaves room for a loaded machine).
 const REPORT_LIMIT: Duration = Duration::from_millis(1500);
-
-static SERIAL: Mutex<()> = Mutex::new(());
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
-}
 
 fn kill(pid: u32, sig: i32) {
     // SAFETY: kill(2) on a process this test started (or one of its children).

@@ -13,20 +13,13 @@ use rt_core::odometry::Pose2;
 use rt_core::requests::{ControlMode, Detail, MissionState, SaCmdKind};
 use rt_core::services::{self, BaseStateTopic, MissionProgressTopic, PlantTruthTopic, Sub};
 use rt_core::world::World;
-use std::sync::Mutex;
 use std::time::{Duration, Instant};
 use supervisor::console::{Console, SaConsole, final_line};
 use supervisor::mission::MissionFile;
-use system_tests::{Proc, SIGKILL, SIGTERM, node, unique_robot, wait_for};
+use system_tests::{Proc, SIGKILL, SIGTERM, node, serial, unique_robot, wait_for};
 
 /// The `robot` binary (launcher and every role), built for the tests.
 const ROBOT: &str = env!("CARGO_BIN_EXE_robot-test");
-
-static SERIAL: Mutex<()> = Mutex::new(());
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
-}
 
 /// The robot as deployed, every process on its own.
 struct Robot {

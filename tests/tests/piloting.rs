@@ -18,18 +18,11 @@ use rt_core::odometry::Pose2;
 use rt_core::requests::{FrameRef, Mode, Outcome, RequestKind};
 use rt_core::services::{self, ArmStateTopic, BaseStateTopic, PlantTruthTopic};
 use sim_plant::World;
-use std::sync::Mutex;
 use std::time::{Duration, Instant};
 use supervisor::console::{Console, Piloting, report_line};
-use system_tests::{Proc, SIGKILL, node, unique_robot, wait_for};
+use system_tests::{Proc, SIGKILL, node, serial, unique_robot, wait_for};
 
 const ROBOT: &str = env!("CARGO_BIN_EXE_robot-test");
-
-static SERIAL: Mutex<()> = Mutex::new(());
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
-}
 
 /// The robot of one test: plant, both operative layers, the piloting process.
 struct Robot {

@@ -36,9 +36,6 @@ const ESTOP_ASSERTED: Duration = Duration::from_millis(150);
 /// up to 247 ms at load 15-19 from other work).
 const ESTOP_ASSERTED_UNDER_HOG: Duration = Duration::from_millis(500);
 
-/// The two tests run one after the other: the quiet phase must not run beside the hog.
-static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
 /// E-stops measured in each phase.
 const ROUNDS: usize = 5;
 
@@ -335,7 +332,8 @@ fn main_job(tag: &str) -> (Vec<Proc>, Latch, String, [f64; 3], [f64; 3]) {
 
 #[test]
 fn the_shell_stop_tools_work_while_the_readme_main_job_runs() {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    // The two tests run one after the other: the quiet phase must not run beside the hog.
+    let _serial = system_tests::serial();
     let (_procs, latch, robot, start, _) = main_job("stop");
     let mut quiet = phase(&robot, &latch, "quiet", start);
     let quiet_max = summary("quiet", &mut quiet);
@@ -350,7 +348,8 @@ fn the_shell_stop_tools_work_while_the_readme_main_job_runs() {
 /// runs, and fork/exec of the debug binary under the hog takes most of the excess.
 #[test]
 fn the_shell_stop_tools_work_while_the_readme_main_job_runs_under_a_cpu_hog() {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    // The two tests run one after the other: the quiet phase must not run beside the hog.
+    let _serial = system_tests::serial();
     let (_procs, latch, robot, start, moved) = main_job("stophog");
     let _hog = system_tests::Hog::twice_the_cores();
     std::thread::sleep(Duration::from_secs(2));

@@ -18,19 +18,12 @@ use rt_core::services::{
     self, ArmStateTopic, BaseCommandTopic, BaseStateTopic, LinkStatusTopic, Sub,
 };
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
 use std::time::{Duration, Instant};
-use system_tests::{Proc, SIGKILL, node_in, unique_robot, wait_for};
+use system_tests::{Proc, SIGKILL, node_in, serial, unique_robot, wait_for};
 
 /// The `robot` binary (launcher and every role), built for the tests.
 const ROBOT: &str = env!("CARGO_BIN_EXE_robot-test");
 const MS: u64 = 1_000_000;
-
-static SERIAL: Mutex<()> = Mutex::new(());
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
-}
 
 /// A site pair's files in a fresh folder: a new CA, both sites' certificates and files.
 struct Sites {

@@ -22,16 +22,10 @@ use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
-use system_tests::{Proc, node, unique_robot};
+use system_tests::{Proc, node, serial, unique_robot};
 
 /// The `robot` binary (launcher and every role), built for the tests.
 const ROBOT: &str = env!("CARGO_BIN_EXE_robot-test");
-
-static SERIAL: Mutex<()> = Mutex::new(());
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
-}
 
 /// The number of presses the latency is measured over.
 const PRESSES: usize = 100;
