@@ -7,8 +7,10 @@
 //!
 //! - A telegram is `STX (02h) | ADR | LEN (u16, low byte first) | CMD | DATA.. | [STATUS] |
 //!   CRC (u16, low byte first)`. LEN counts CMD, DATA and (in the scanner's replies) the
-//!   STATUS byte. The scanner answers to address `80h | its address`; a reply's command is
-//!   the request's with bit 7 set (20h → A0h, 3Ah → BAh, 3Bh → BBh, 74h → F4h, 77h → F7h).
+//!   STATUS byte. A reply's ADR has bit 7 set: `80h` is the host's address (what
+//!   sicktoolbox and ARIA expect), and the listing's multi-drop RS-422 scanners answer with
+//!   `80h | their address`; the framer takes both. A reply's command is the request's with
+//!   bit 7 set (20h → A0h, 3Ah → BAh, 3Bh → BBh, 74h → F4h, 77h → F7h).
 //! - The CRC is the listing's `CreateCRC` (generator 8005h, shifting in the byte pair
 //!   `MKSHORT(this, previous)`), over every byte from STX to the end of DATA/STATUS.
 //!   Telegrams used as test vectors: `02 00 02 00 20 40 50 08` (38 400 Bd),
@@ -170,7 +172,8 @@ pub struct FramerCounters {
 
 /// Cuts the scanner's byte stream into checked telegrams, in a fixed buffer.
 ///
-/// A candidate starts at an STX followed by the reply address; one whose length is absurd
+/// A candidate starts at an STX followed by a reply address (`80h`, or `80h | the scanner's
+/// address`); one whose length is absurd
 /// or whose CRC fails is dropped by one byte only, so a telegram that starts inside a
 /// broken one (a lost byte, garbage) is still found.
 pub struct Framer {
@@ -275,7 +278,7 @@ impl Framer {
             }
             let h = &self.buf[self.start..self.start + 4];
             let len = usize::from(u16::from_le_bytes([h[2], h[3]]));
-            if h[1] != self.addr || !(2..=MAX_LEN).contains(&len) {
+            if (h[1] != self.addr && h[1] != REPLY_ADDR) || !(2..=MAX_LEN).contains(&len) {
                 self.counters.skipped_bytes += 1;
                 self.advance(1);
                 continue;
@@ -486,6 +489,20 @@ mod tests {
         );
         assert_eq!(acks, 1);
         assert_eq!(f.counters.telegrams, 1);
+    }
+
+    /// A scanner at address 3 may answer to the host's address (80h) or to its own (83h);
+    /// a reply of another scanner on the same line (81h) is not ours.
+    #[test]
+    fn framer_takes_the_host_address_and_its_scanners_own() {
+        let mut f = Framer::new(3);
+        let mut stream = Vec::new();
+        for addr in [0x80, 0x83, 0x81] {
+            stream.extend_from_slice(&request(addr, 0xB0, &[0x00, 0x40, 0x10]));
+        }
+        let got = collect(&mut f, &stream);
+        assert_eq!(got.len(), 2, "{got:?}");
+        assert_eq!(f.counters.telegrams, 2);
     }
 
     #[test]
