@@ -91,8 +91,12 @@ pub struct CaptureStats {
     pub unknown_state: u64,
     /// Loans that failed (no frame sent).
     pub loan_failures: u64,
-    /// Capture time → sent (ns), per frame, newest last (at most [`MAX_KEPT`]).
+    /// Capture time → sent (ns), per frame, newest last (at most [`MAX_KEPT`]): the
+    /// frame's age when it goes out, the source's own delay included.
     pub latency_ns: Vec<u64>,
+    /// The image in hand (returned by the source) → sent (ns), per frame: this loop's own
+    /// share of the latency (the wait for the loops' states, the copy into the loan).
+    pub in_hand_ns: Vec<u64>,
     /// CPU time of the process over the run's wall time (1.0 = one whole core).
     pub cpu_share: f64,
 }
@@ -103,27 +107,39 @@ pub const MAX_KEPT: usize = 100_000;
 impl CaptureStats {
     /// The `p`-quantile (0..=1) of the latencies (ns); 0 with none.
     pub fn latency_quantile(&self, p: f64) -> u64 {
-        let mut v = self.latency_ns.clone();
-        v.sort_unstable();
-        if v.is_empty() {
-            return 0;
-        }
-        v[((v.len() - 1) as f64 * p).round() as usize]
+        quantile(&self.latency_ns, p)
     }
 
-    /// One line: frames, latency p50/p99/max, CPU share.
+    /// The `p`-quantile (0..=1) of the in-hand → sent times (ns); 0 with none.
+    pub fn in_hand_quantile(&self, p: f64) -> u64 {
+        quantile(&self.in_hand_ns, p)
+    }
+
+    /// One line: frames, latency p50/p99/max, this loop's share, CPU share.
     pub fn line(&self) -> String {
+        let ms = |ns: u64| ns as f64 * 1e-6;
         format!(
-            "camera: {} frames ({} without a known state, {} loans failed), capture→publish p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms, CPU {:.1} % of a core",
+            "camera: {} frames ({} without a known state, {} loans failed), capture→publish p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms (in hand→publish p50 {:.2} ms, p99 {:.2} ms), CPU {:.1} % of a core",
             self.frames,
             self.unknown_state,
             self.loan_failures,
-            self.latency_quantile(0.5) as f64 * 1e-6,
-            self.latency_quantile(0.99) as f64 * 1e-6,
-            self.latency_quantile(1.0) as f64 * 1e-6,
+            ms(self.latency_quantile(0.5)),
+            ms(self.latency_quantile(0.99)),
+            ms(self.latency_quantile(1.0)),
+            ms(self.in_hand_quantile(0.5)),
+            ms(self.in_hand_quantile(0.99)),
             self.cpu_share * 100.0
         )
     }
+}
+
+fn quantile(v: &[u64], p: f64) -> u64 {
+    let mut v = v.to_vec();
+    v.sort_unstable();
+    if v.is_empty() {
+        return 0;
+    }
+    v[((v.len() - 1) as f64 * p).round() as usize]
 }
 
 /// This process's user + system CPU time (s).
@@ -204,6 +220,7 @@ impl Capture {
                 break Err(e.into());
             }
             let t = captured.stamp_ns;
+            let in_hand = rt_core::cycle::now_ns();
             let waited = Instant::now();
             while !self.history.covers(t) && waited.elapsed() < STATE_WAIT {
                 std::thread::sleep(Duration::from_micros(500));
@@ -225,6 +242,7 @@ impl Capture {
                         }
                         if stats.latency_ns.len() < MAX_KEPT {
                             stats.latency_ns.push(now.saturating_sub(t));
+                            stats.in_hand_ns.push(now.saturating_sub(in_hand));
                         }
                     }
                 }

@@ -27,6 +27,9 @@ fn robot_id(tag: &str) -> String {
 }
 
 /// The capture loop of `robot` on `source` in a thread, until `stop` or `frames` frames.
+/// Returns once the loop has its subscribers (or failed to open): a state published
+/// before that would never reach its history, and an image captured then would have no
+/// state before it.
 fn spawn_capture(
     kb: &KnowledgeBase,
     robot: &str,
@@ -35,10 +38,14 @@ fn spawn_capture(
     frames: u64,
 ) -> JoinHandle<Result<CaptureStats, camera::RunError>> {
     let (kb, robot) = (kb.clone(), robot.to_owned());
-    std::thread::spawn(move || {
-        let mut cap = Capture::open(&kb, &robot)?;
-        cap.run(&mut source, &stop, Some(frames))
-    })
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    let handle = std::thread::spawn(move || {
+        let opened = Capture::open(&kb, &robot);
+        let _ = ready_tx.send(());
+        opened?.run(&mut source, &stop, Some(frames))
+    });
+    let _ = ready_rx.recv_timeout(Duration::from_secs(20));
+    handle
 }
 
 /// Waits up to `timeout` for a frame on `sub` that `pred` accepts; its copy.

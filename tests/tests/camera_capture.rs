@@ -98,6 +98,9 @@ fn locate_with_images_through_the_capture_path_finds_the_block() {
             let truth = services::subscriber::<PlantTruthTopic>(&n, &id).unwrap();
             let mut renderer = sim_plant::camera::Camera::new(&kb, &world, 7);
             let mut pushed = 0u64;
+            // Each image's age when pushed (the truth sample's age plus the render): the
+            // test camera's own delay, inside the capture→publish figure.
+            let mut age_ns = Vec::new();
             while !stop.load(Ordering::Relaxed) {
                 let mut newest = None;
                 while let Ok(Some(s)) = truth.receive() {
@@ -111,14 +114,18 @@ fn locate_with_images_through_the_capture_path_finds_the_block() {
                     };
                     let mut image = vec![0u8; (w * h) as usize];
                     renderer.render(pose, &t.q, &mut image);
+                    let age = rt_core::cycle::now_ns().saturating_sub(t.header.stamp_ns);
                     if feed.push(image, t.header.stamp_ns).is_ok() {
                         pushed += 1;
+                        age_ns.push(age);
                     }
                 }
                 std::thread::sleep(Duration::from_millis(100));
             }
             feed.end();
-            pushed
+            age_ns.sort_unstable();
+            let p50 = age_ns.get(age_ns.len() / 2).copied().unwrap_or(0);
+            (pushed, p50)
         })
     };
     // Frames arrive from the capture, with a known state.
@@ -153,14 +160,18 @@ fn locate_with_images_through_the_capture_path_finds_the_block() {
         .unwrap();
     eprintln!("LOCATE through the capture path: {}", report_line(&rep));
     stop.store(true, Ordering::Relaxed);
-    let pushed = feeder.join().unwrap();
+    let (pushed, age_p50) = feeder.join().unwrap();
     let stats = capture.join().unwrap();
     let stats = match stats {
         Ok(s) => s,
         Err(camera::RunError::Capture(camera::CaptureError::Ended)) => Default::default(),
         Err(e) => panic!("the capture failed: {e}"),
     };
-    eprintln!("{pushed} images fed; {}", stats.line());
+    eprintln!(
+        "{pushed} images fed, p50 {:.2} ms old when pushed; {}",
+        age_p50 as f64 * 1e-6,
+        stats.line()
+    );
     assert_eq!(rep.outcome, Outcome::Done.code(), "{rep:?}");
     let truth = Vector3::from(world.objects[0].position);
     let got = Vector3::new(rep.result[0], rep.result[1], rep.result[2]);
