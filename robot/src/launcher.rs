@@ -709,6 +709,68 @@ fn below_the_loops(kb: &KnowledgeBase, p: i32) -> Result<i32, String> {
     }
 }
 
+/// A relay that answers at once spares the tool its own ports: it waits this long for the
+/// relay's `sent` before it starts opening them.
+const RELAY_FIRST_WAIT: Duration = Duration::from_millis(3);
+
+/// Asks the stop relay on a thread while this thread, if the relay has not said `sent`
+/// within [`RELAY_FIRST_WAIT`], opens the tool's own ports (iceoryx2's ports stay on the
+/// thread that opened them). The relay's result if it said `sent` by the time the ports
+/// are open; the ports otherwise, so a hung relay costs no more than their opening.
+fn relay_or_own_ports(
+    robot: &str,
+    kind: StopKind,
+    start_ns: u64,
+) -> Result<std::result::Result<console::StopSeen, console::StopSender>> {
+    let (sent_tx, sent_rx) = std::sync::mpsc::channel();
+    let relay = {
+        let robot = robot.to_owned();
+        std::thread::Builder::new()
+            .name("stop-relay-client".into())
+            .spawn(move || {
+                let r = stop_relay::request(&robot, kind, start_ns, STOP_TIMEOUT, &mut |_| {
+                    let _ = sent_tx.send(true);
+                });
+                // No relay (or it failed): say so at once, so nobody waits for it.
+                if !matches!(r, Ok(Some(_))) {
+                    let _ = sent_tx.send(false);
+                }
+                r
+            })
+            .context("starting the stop relay's client thread")?
+    };
+    let relay_result =
+        |relay: std::thread::JoinHandle<Result<Option<console::StopSeen>>>| match relay.join() {
+            Ok(Ok(Some(seen))) => Some(seen),
+            Ok(Err(e)) => {
+                eprintln!("warning: the stop relay failed ({e:#}): sending the command directly");
+                None
+            }
+            _ => None,
+        };
+    match sent_rx.recv_timeout(RELAY_FIRST_WAIT) {
+        Ok(true) => {
+            if let Some(seen) = relay_result(relay) {
+                return Ok(Ok(seen));
+            }
+            return console::StopSender::open(robot).map(Err);
+        }
+        Ok(false) => return console::StopSender::open(robot).map(Err),
+        Err(_) => {}
+    }
+    let own = console::StopSender::open(robot)?;
+    // The ports are open: a relay that said `sent` meanwhile has the command out already;
+    // one still silent is hung or starved, and the tool sends itself (if the relay wakes
+    // later, both send the same command). The client thread is left to its timeouts.
+    match sent_rx.try_recv() {
+        Ok(true) => match relay_result(relay) {
+            Some(seen) => Ok(Ok(seen)),
+            None => Ok(Err(own)),
+        },
+        _ => Ok(Err(own)),
+    }
+}
+
 /// `robot estop|stop|reset`: sends the command to both layers until each one's state shows
 /// it, and says how long that took from the tool's start; an error when a layer does not
 /// show it within [`STOP_TIMEOUT`].
@@ -731,22 +793,12 @@ fn stop_tool(
     }
     // `robot sim`'s stop relay holds the ports open at SCHED_FIFO: signalling it is the
     // fast path; without a relay (or with a hung one) the tool publishes itself.
-    let relayed = match stop_relay::request(robot, kind, start_ns, STOP_TIMEOUT) {
-        Ok(r) => r,
-        Err(e) => {
-            eprintln!("warning: the stop relay failed ({e:#}): sending the command directly");
-            None
-        }
-    };
-    let (seen, path) = match relayed {
-        Some(seen) => (seen, "through the stop relay of `robot sim`"),
-        None => {
-            let mut c = console::StopSender::open(robot)?;
-            (
-                c.send_until_seen(kind, start_ns, STOP_TIMEOUT)?,
-                "sent by this tool",
-            )
-        }
+    let (seen, path) = match relay_or_own_ports(robot, kind, start_ns)? {
+        Ok(seen) => (seen, "through the stop relay of `robot sim`"),
+        Err(mut c) => (
+            c.send_until_seen(kind, start_ns, STOP_TIMEOUT)?,
+            "sent by this tool",
+        ),
     };
     let what = match kind {
         StopKind::Estop => "emergency stop latched",

@@ -390,14 +390,44 @@ pub fn publisher<T: Topic>(node: &Node<Ipc>, robot: &str) -> Result<Pub<T::Frame
             format!("{e:?} (the service allows {n} publishers at once: knowledge base [services])"),
         )
     })?;
-    let notifier = if T::NOTIFY {
-        open_event::<T>(node, robot)
-            .ok()
-            .and_then(|e| e.notifier_builder().create().ok())
-    } else {
-        None
+    let mut p = Pub {
+        port,
+        notifier: None,
     };
-    Ok(Pub { port, notifier })
+    p.open_notifier::<T>(node, robot);
+    Ok(p)
+}
+
+/// [`publisher`] without its notifier yet, for a sender whose first sample must go out
+/// before anything else opens (the stop tools); [`Pub::open_notifier`] adds it after.
+pub fn publisher_first<T: Topic>(
+    node: &Node<Ipc>,
+    robot: &str,
+) -> Result<Pub<T::Frame>, ServiceError> {
+    let svc = open_service::<T>(node, robot)?;
+    let port = svc.publisher_builder().create().map_err(|e| {
+        let name = service_name::<T>(robot);
+        let n = svc.static_config().max_publishers();
+        err_text(
+            "publisher",
+            &name,
+            format!("{e:?} (the service allows {n} publishers at once: knowledge base [services])"),
+        )
+    })?;
+    Ok(Pub::bare(port))
+}
+
+impl<T: Debug + ZeroCopySend + 'static> Pub<T> {
+    /// Opens the notifier of topic `U` (this publisher's topic) if it notifies and has
+    /// none yet; a notifier that cannot be opened is left out (readers then see the
+    /// sample at their next poll).
+    pub fn open_notifier<U: Topic<Frame = T>>(&mut self, node: &Node<Ipc>, robot: &str) {
+        if U::NOTIFY && self.notifier.is_none() {
+            self.notifier = open_event::<U>(node, robot)
+                .ok()
+                .and_then(|e| e.notifier_builder().create().ok());
+        }
+    }
 }
 
 /// A listener on the topic's event service: woken by every [`publish`] on a

@@ -588,7 +588,8 @@ pub struct StopSeen {
 
 /// The few ports `robot estop|stop|reset` needs (two command publishers, then two state
 /// subscribers), opened fast: the stop tool's whole start-up. The publishers open first
-/// and the command goes out before the subscribers open.
+/// and the command goes out before the subscribers and the publishers' notifiers (which
+/// only wake a gateway's waiting lanes; the layers read their queues every cycle) open.
 pub struct StopSender {
     node: iceoryx2::node::Node<Ipc>,
     robot: String,
@@ -606,8 +607,8 @@ impl StopSender {
         // No sweep of dead nodes first: the layers' own processes do that.
         let node = services::node_without_cleanup(&format!("stop-{}", std::process::id()))?;
         Ok(Self {
-            base_cmd: services::publisher::<BaseCommandTopic>(&node, robot)?,
-            arm_cmd: services::publisher::<ArmCommandTopic>(&node, robot)?,
+            base_cmd: services::publisher_first::<BaseCommandTopic>(&node, robot)?,
+            arm_cmd: services::publisher_first::<ArmCommandTopic>(&node, robot)?,
             node,
             robot: robot.to_owned(),
             states: None,
@@ -619,8 +620,16 @@ impl StopSender {
     /// long-lived sender such as the stop relay then opens nothing when a stop comes).
     pub fn open_watching(robot: &str) -> Result<Self> {
         let mut s = Self::open(robot)?;
+        s.open_notifiers();
         s.states = Some(s.open_states()?);
         Ok(s)
+    }
+
+    fn open_notifiers(&mut self) {
+        self.base_cmd
+            .open_notifier::<BaseCommandTopic>(&self.node, &self.robot);
+        self.arm_cmd
+            .open_notifier::<ArmCommandTopic>(&self.node, &self.robot);
     }
 
     fn open_states(&self) -> Result<(Sub<BaseState>, Sub<ArmState>)> {
@@ -654,10 +663,12 @@ impl StopSender {
 
     /// Sends one ESTOP to both layers (the launcher's liveness watch repeats it itself).
     pub fn send_estop(&mut self) -> Result<()> {
-        self.send(
+        let r = self.send(
             Some(BaseCmdKind::Estop.code()),
             Some(ArmCmdKind::Estop.code()),
-        )
+        );
+        self.open_notifiers();
+        r
     }
 
     /// Sends `kind` to both layers every [`STOP_RESEND`] (a new publisher's first samples
@@ -691,6 +702,8 @@ impl StopSender {
             ..StopSeen::default()
         };
         sent(seen.first_send_ns);
+        // The resends from here on wake a gateway's lanes too.
+        self.open_notifiers();
         let held = self.states.take();
         let keep = held.is_some();
         let states = match held {

@@ -16,9 +16,10 @@
 //! ```
 //!
 //! Times count from the tool's `start_ns`, as [`StopSender::send_until_seen`] counts
-//! them. A tool that finds no relay, or gets no `sent` line within [`ACK_TIMEOUT`],
+//! them. A tool that finds no relay, or gets no `sent` line within [`SENT_TIMEOUT`],
 //! publishes the command itself ([`request`] returns `None` then), so the stop works with
-//! or without `robot sim`.
+//! or without `robot sim`. The tool opens its own ports while it waits for the relay, so a
+//! hung relay costs it no more than those ports' opening.
 
 use crate::console::{StopKind, StopSeen, StopSender};
 use anyhow::{Context, Result, bail};
@@ -27,9 +28,14 @@ use std::os::linux::net::SocketAddrExt;
 use std::os::unix::net::{SocketAddr, UnixListener, UnixStream};
 use std::time::Duration;
 
-/// A relay that has not said `sent` within this is taken as absent or hung: the tool
-/// sends the command itself.
+/// How long the relay waits for a connected tool's request line.
 pub const ACK_TIMEOUT: Duration = Duration::from_millis(100);
+
+/// A relay that has not said `sent` within this is taken as absent or hung: the tool
+/// sends the command itself. The relay answers within a millisecond at SCHED_FIFO, under
+/// a CPU hog too; this is about what the tool's own ports take to open, which it does
+/// meanwhile.
+pub const SENT_TIMEOUT: Duration = Duration::from_millis(20);
 
 /// The abstract socket name of `robot`'s stop relay (no file: Linux abstract namespace).
 pub fn socket_name(robot: &str) -> String {
@@ -137,14 +143,16 @@ fn answer(sender: &mut StopSender, conn: UnixStream, timeout: Duration) -> Resul
     Ok(())
 }
 
-/// Asks `robot`'s relay to send `kind` (`start_ns`: the tool's start); `None` when no
-/// relay answered within [`ACK_TIMEOUT`] (none listens, or it is hung), so the caller
+/// Asks `robot`'s relay to send `kind` (`start_ns`: the tool's start), calling `on_sent`
+/// with the relay's first-send time as soon as it says `sent`; `None` when no
+/// relay answered within [`SENT_TIMEOUT`] (none listens, or it is hung), so the caller
 /// sends the command itself. Waits for the `seen` line up to `timeout` plus a margin.
 pub fn request(
     robot: &str,
     kind: StopKind,
     start_ns: u64,
     timeout: Duration,
+    on_sent: &mut dyn FnMut(u64),
 ) -> Result<Option<StopSeen>> {
     let Ok(addr) = address(robot) else {
         return Ok(None);
@@ -152,11 +160,11 @@ pub fn request(
     let Ok(mut conn) = UnixStream::connect_addr(&addr) else {
         return Ok(None);
     };
-    conn.set_write_timeout(Some(ACK_TIMEOUT))?;
+    conn.set_write_timeout(Some(SENT_TIMEOUT))?;
     if writeln!(conn, "{} {start_ns}", kind_word(kind)).is_err() {
         return Ok(None);
     }
-    conn.set_read_timeout(Some(ACK_TIMEOUT))?;
+    conn.set_read_timeout(Some(SENT_TIMEOUT))?;
     let mut lines = BufReader::new(&conn);
     let mut line = String::new();
     let first_send_ns = match lines.read_line(&mut line) {
@@ -166,6 +174,7 @@ pub fn request(
         },
         _ => return Ok(None),
     };
+    on_sent(first_send_ns);
     // From here the command is out: what is left is waiting for the layers to show it.
     conn.set_read_timeout(Some(timeout + Duration::from_secs(1)))?;
     line.clear();
@@ -202,7 +211,14 @@ mod tests {
     #[test]
     fn no_relay_means_the_tool_sends_itself() {
         let robot = format!("no-relay-{}", std::process::id());
-        let r = request(&robot, StopKind::Estop, 0, Duration::from_millis(10)).unwrap();
+        let r = request(
+            &robot,
+            StopKind::Estop,
+            0,
+            Duration::from_millis(10),
+            &mut |_| {},
+        )
+        .unwrap();
         assert!(r.is_none());
     }
 
@@ -211,7 +227,14 @@ mod tests {
         let robot = format!("mute-relay-{}", std::process::id());
         // Bound but never served: connect succeeds (the backlog), no `sent` line comes.
         let _mute = StopRelay::bind(&robot).unwrap();
-        let r = request(&robot, StopKind::Estop, 0, Duration::from_millis(10)).unwrap();
+        let r = request(
+            &robot,
+            StopKind::Estop,
+            0,
+            Duration::from_millis(10),
+            &mut |_| {},
+        )
+        .unwrap();
         assert!(r.is_none());
         // A second relay for the same robot id is refused with the reason.
         let e = StopRelay::bind(&robot).err().expect("a second bind fails");

@@ -359,7 +359,8 @@ fn the_shell_stop_tools_work_while_the_readme_main_job_runs() {
     );
 
     // A hung launcher (SIGSTOP): its relay takes the connection but never answers; the
-    // tool gives up on it after the relay's ack timeout and publishes itself.
+    // tool has opened its own ports meanwhile and publishes itself, as fast as without a
+    // relay.
     let pid = procs[0].child.id() as libc::pid_t;
     // SAFETY: kill(2) on the launcher this test started.
     unsafe { libc::kill(pid, libc::SIGSTOP) };
@@ -380,9 +381,22 @@ fn the_shell_stop_tools_work_while_the_readme_main_job_runs() {
         out.trim()
     );
     assert!(
-        b.max(a) <= ESTOP_ASSERTED.as_secs_f64() * 1e3 + 100.0,
+        b.max(a) <= ESTOP_ASSERTED.as_secs_f64() * 1e3,
         "hung launcher: the e-stop latched only after {:.1} ms",
         b.max(a)
+    );
+    // The tool opens its own ports while it waits for the relay: its first send comes
+    // after their opening, not after a wait for the relay and then the opening (the old
+    // path: 100 ms of waiting, first send at 120-140 ms).
+    let first_send: f64 = out
+        .split("first send after ")
+        .nth(1)
+        .and_then(|r| r.split(" ms").next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no first-send time in:\n{out}"));
+    assert!(
+        first_send < 100.0,
+        "hung launcher: the tool's first send came {first_send:.1} ms after its start"
     );
 }
 
