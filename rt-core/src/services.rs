@@ -380,20 +380,7 @@ fn open_event<T: Topic>(
 /// service full, or opened with other settings by an older build) leaves the publisher
 /// without one: its frames still flow, and a waiting reader finds them at its next look.
 pub fn publisher<T: Topic>(node: &Node<Ipc>, robot: &str) -> Result<Pub<T::Frame>, ServiceError> {
-    let svc = open_service::<T>(node, robot)?;
-    let port = svc.publisher_builder().create().map_err(|e| {
-        let name = service_name::<T>(robot);
-        let n = svc.static_config().max_publishers();
-        err_text(
-            "publisher",
-            &name,
-            format!("{e:?} (the service allows {n} publishers at once: knowledge base [services])"),
-        )
-    })?;
-    let mut p = Pub {
-        port,
-        notifier: None,
-    };
+    let mut p = publisher_first::<T>(node, robot)?;
     p.open_notifier::<T>(node, robot);
     Ok(p)
 }

@@ -208,34 +208,36 @@ mod tests {
         assert_eq!(parse_seen("sent 1 2"), None);
     }
 
-    #[test]
-    fn no_relay_means_the_tool_sends_itself() {
-        let robot = format!("no-relay-{}", std::process::id());
-        let r = request(
-            &robot,
+    /// An e-stop request to `robot`'s relay, as the tool makes it.
+    fn ask(robot: &str) -> Option<StopSeen> {
+        request(
+            robot,
             StopKind::Estop,
             0,
             Duration::from_millis(10),
             &mut |_| {},
         )
-        .unwrap();
-        assert!(r.is_none());
+        .unwrap()
     }
 
     #[test]
-    fn a_relay_that_never_answers_is_passed_over_within_the_ack_timeout() {
+    fn no_relay_means_the_tool_sends_itself() {
+        assert!(ask(&format!("no-relay-{}", std::process::id())).is_none());
+    }
+
+    #[test]
+    fn a_relay_that_never_answers_is_passed_over_within_the_sent_timeout() {
         let robot = format!("mute-relay-{}", std::process::id());
         // Bound but never served: connect succeeds (the backlog), no `sent` line comes.
         let _mute = StopRelay::bind(&robot).unwrap();
-        let r = request(
-            &robot,
-            StopKind::Estop,
-            0,
-            Duration::from_millis(10),
-            &mut |_| {},
-        )
-        .unwrap();
-        assert!(r.is_none());
+        let asked = std::time::Instant::now();
+        assert!(ask(&robot).is_none());
+        // SENT_TIMEOUT (20 ms) and a margin for a loaded machine; the old 100 ms wait fails.
+        assert!(
+            asked.elapsed() < Duration::from_millis(90),
+            "passed over after {:?}",
+            asked.elapsed()
+        );
         // A second relay for the same robot id is refused with the reason.
         let e = StopRelay::bind(&robot).err().expect("a second bind fails");
         assert!(format!("{e:#}").contains("another `robot sim`"), "{e:#}");
