@@ -177,11 +177,11 @@ fn idle_cpu(pair: &Pair, d: Duration) -> (f64, f64) {
 /// The idle gateway: shipped settings against the old 1 ms poll, each pair linked and
 /// carrying only its heartbeats for 6 s.
 #[test]
-#[ignore = "near 0 not reached, and too close to its 5 % bound to run in the loaded suite: with \
-            the command lanes waiting on events (21 Dec, quiet) the release `robot` \
+#[ignore = "a CPU-share measurement too close to its 5 % bound to run in the loaded debug suite: \
+            with the command lanes waiting on events (21 Dec, quiet) the release `robot` \
             (ROBUTER_GATEWAY_BIN) takes 2.0-3.3 % on-board and 2.0-2.7 % off-board in 3 runs, \
-            the debug build 4.8 % / 3.8 %; Zenoh's threads carrying the 50 Hz heartbeats take \
-            most of it. Run with --ignored to measure"]
+            the debug build 4.8 % / 3.8 % (10-30 % with the old 1 ms poll); Zenoh's threads \
+            carrying the 50 Hz heartbeats take most of it. Run with --ignored to measure"]
 fn an_idle_gateway_takes_almost_no_cpu() {
     let _g = serial();
     let old = Pair::start("gwidle0", OLD);
