@@ -173,9 +173,8 @@ pub struct FramerCounters {
 /// Cuts the scanner's byte stream into checked telegrams, in a fixed buffer.
 ///
 /// A candidate starts at an STX followed by a reply address (`80h`, or `80h | the scanner's
-/// address`); one whose length is absurd
-/// or whose CRC fails is dropped by one byte only, so a telegram that starts inside a
-/// broken one (a lost byte, garbage) is still found.
+/// address`); one whose length is absurd or whose CRC fails is dropped by one byte only, so
+/// a telegram that starts inside a broken one (a lost byte, garbage) is still found.
 pub struct Framer {
     buf: Box<[u8]>,
     start: usize,

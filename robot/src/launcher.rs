@@ -988,12 +988,14 @@ struct Watch {
 
 impl Watch {
     fn open(robot: &str, kb: &KnowledgeBase) -> Result<Self> {
+        let mut stop = console::StopSender::open(robot)?;
+        stop.open_notifiers();
         Ok(Self {
             hb: Heartbeats::open(robot)?,
             timeout: Duration::from_secs_f64(kb.launcher.heartbeat_timeout),
             estop_since: None,
             last_estop: Instant::now(),
-            stop: console::StopSender::open(robot)?,
+            stop,
         })
     }
 

@@ -52,6 +52,17 @@ impl<T: Debug + ZeroCopySend + 'static> Pub<T> {
         }
     }
 
+    /// Opens the notifier of topic `U` (this publisher's topic) if it notifies and has
+    /// none yet; a notifier that cannot be opened is left out (readers then see the
+    /// sample at their next poll).
+    pub fn open_notifier<U: Topic<Frame = T>>(&mut self, node: &Node<Ipc>, robot: &str) {
+        if U::NOTIFY && self.notifier.is_none() {
+            self.notifier = open_event::<U>(node, robot)
+                .ok()
+                .and_then(|e| e.notifier_builder().create().ok());
+        }
+    }
+
     /// Wakes the topic's waiting readers, if this publisher has a notifier (a
     /// non-blocking send to each; a reader that is gone is skipped).
     pub fn notify(&self) {
@@ -402,19 +413,6 @@ pub fn publisher_first<T: Topic>(
         )
     })?;
     Ok(Pub::bare(port))
-}
-
-impl<T: Debug + ZeroCopySend + 'static> Pub<T> {
-    /// Opens the notifier of topic `U` (this publisher's topic) if it notifies and has
-    /// none yet; a notifier that cannot be opened is left out (readers then see the
-    /// sample at their next poll).
-    pub fn open_notifier<U: Topic<Frame = T>>(&mut self, node: &Node<Ipc>, robot: &str) {
-        if U::NOTIFY && self.notifier.is_none() {
-            self.notifier = open_event::<U>(node, robot)
-                .ok()
-                .and_then(|e| e.notifier_builder().create().ok());
-        }
-    }
 }
 
 /// A listener on the topic's event service: woken by every [`publish`] on a

@@ -625,7 +625,9 @@ impl StopSender {
         Ok(s)
     }
 
-    fn open_notifiers(&mut self) {
+    /// Opens the command publishers' notifiers (a long-lived sender does it at start; a
+    /// stop tool after its first send).
+    pub fn open_notifiers(&mut self) {
         self.base_cmd
             .open_notifier::<BaseCommandTopic>(&self.node, &self.robot);
         self.arm_cmd
@@ -663,12 +665,10 @@ impl StopSender {
 
     /// Sends one ESTOP to both layers (the launcher's liveness watch repeats it itself).
     pub fn send_estop(&mut self) -> Result<()> {
-        let r = self.send(
+        self.send(
             Some(BaseCmdKind::Estop.code()),
             Some(ArmCmdKind::Estop.code()),
-        );
-        self.open_notifiers();
-        r
+        )
     }
 
     /// Sends `kind` to both layers every [`STOP_RESEND`] (a new publisher's first samples

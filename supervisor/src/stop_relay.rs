@@ -16,10 +16,10 @@
 //! ```
 //!
 //! Times count from the tool's `start_ns`, as [`StopSender::send_until_seen`] counts
-//! them. A tool that finds no relay, or gets no `sent` line within [`SENT_TIMEOUT`],
-//! publishes the command itself ([`request`] returns `None` then), so the stop works with
-//! or without `robot sim`. The tool opens its own ports while it waits for the relay, so a
-//! hung relay costs it no more than those ports' opening.
+//! them. A tool that finds no relay, or has no `sent` line by the time its own ports are
+//! open (it opens them while it waits; [`request`] itself gives up after
+//! [`SENT_TIMEOUT`] and returns `None`), publishes the command itself, so the stop works
+//! with or without `robot sim`, and a hung relay costs no more than those ports' opening.
 
 use crate::console::{StopKind, StopSeen, StopSender};
 use anyhow::{Context, Result, bail};
@@ -31,10 +31,9 @@ use std::time::Duration;
 /// How long the relay waits for a connected tool's request line.
 pub const ACK_TIMEOUT: Duration = Duration::from_millis(100);
 
-/// A relay that has not said `sent` within this is taken as absent or hung: the tool
-/// sends the command itself. The relay answers within a millisecond at SCHED_FIFO, under
-/// a CPU hog too; this is about what the tool's own ports take to open, which it does
-/// meanwhile.
+/// A relay that has not said `sent` within this is taken as absent or hung: [`request`]
+/// returns `None`. The relay answers within a millisecond at SCHED_FIFO, under a CPU hog
+/// too.
 pub const SENT_TIMEOUT: Duration = Duration::from_millis(20);
 
 /// The abstract socket name of `robot`'s stop relay (no file: Linux abstract namespace).
