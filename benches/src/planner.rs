@@ -3,6 +3,8 @@
 //! same deterministic run (the repaired field is bit for bit the recomputed one, so the two
 //! runs take the same decisions), the round's cost against the cells that changed in it,
 //! and the lockstep real-time factor of each run.
+//! `--world NAME` runs one of the worlds; `--repair-only` or `--recompute-only` runs one
+//! mode and prints a line for it (`--rounds`: and one per round).
 
 use crate::args::BenchArgs;
 use crate::report;
@@ -102,6 +104,44 @@ fn us(ns: u64) -> f64 {
     ns as f64 * 1e-3
 }
 
+/// One run's summary line (and with `rounds`, a line per round): the planner's round, its
+/// navigation function and the rest of it (the grid, the local search, the candidates).
+fn print_single(name: &str, label: &str, r: &Run, rounds: bool) {
+    if rounds {
+        for (k, x) in r.rounds.iter().enumerate() {
+            println!(
+                "round {k}: planner {} field {} µs, changed {}, expanded {}{}",
+                x.plan_ns / 1000,
+                x.field.ns / 1000,
+                x.field.changed,
+                x.field.expanded,
+                if x.field.whole { " (whole)" } else { "" }
+            );
+        }
+    }
+    let mut plan: Vec<u64> = r.rounds.iter().map(|x| x.plan_ns).collect();
+    let mut field: Vec<u64> = r.rounds.iter().map(|x| x.field.ns).collect();
+    let mut rest: Vec<u64> = r
+        .rounds
+        .iter()
+        .map(|x| x.plan_ns.saturating_sub(x.field.ns))
+        .collect();
+    let mut expanded: Vec<u64> = r.rounds.iter().map(|x| x.field.expanded as u64).collect();
+    println!(
+        "\n{name} ({label} only): {} rounds, planner p50 {:.0} p99 {:.0}, field p50 {:.0} p99 {:.0}, \
+         rest of the round p50 {:.0} p99 {:.0} µs; cells expanded p50 {}; lockstep {:.1}× real time",
+        r.rounds.len(),
+        us(quantile(&mut plan, 0.5)),
+        us(quantile(&mut plan, 0.99)),
+        us(quantile(&mut field, 0.5)),
+        us(quantile(&mut field, 0.99)),
+        us(quantile(&mut rest, 0.5)),
+        us(quantile(&mut rest, 0.99)),
+        quantile(&mut expanded, 0.5),
+        r.virtual_s / r.wall_s
+    );
+}
+
 /// Runs the bench; the exit code.
 pub fn main(args: &BenchArgs) -> i32 {
     let before = report::warn_disturbances();
@@ -110,8 +150,9 @@ pub fn main(args: &BenchArgs) -> i32 {
         "planner: lockstep runs of {virtual_s} s (or to the target), window {FIELD_CELLS}² cells, \
          planner inline every plan period; µs of wall time per round"
     );
+    let only = args.text("--world");
     let mut worlds = Map::new();
-    for name in WORLDS {
+    for name in WORLDS.into_iter().filter(|w| only.is_none_or(|o| o == *w)) {
         let world = match World::resolve(name) {
             Ok(w) => w,
             Err(e) => {
@@ -120,6 +161,21 @@ pub fn main(args: &BenchArgs) -> i32 {
             }
         };
         let mut modes = Map::new();
+        let single = [
+            ("--repair-only", FieldMode::Repair, "repaired"),
+            ("--recompute-only", FieldMode::Recompute, "recomputed"),
+        ]
+        .into_iter()
+        .find(|(flag, _, _)| args.flag(flag));
+        if let Some((_, mode, label)) = single {
+            print_single(
+                name,
+                label,
+                &run(&world, mode, virtual_s),
+                args.flag("--rounds"),
+            );
+            continue;
+        }
         let repair = run(&world, FieldMode::Repair, virtual_s);
         let whole = run(&world, FieldMode::Recompute, virtual_s);
         println!(
@@ -133,24 +189,32 @@ pub fn main(args: &BenchArgs) -> i32 {
             }
         );
         println!(
-            "| field | rounds | planner p50 | p99 | max | field p50 | p99 | max | lockstep × real time |"
+            "| field | rounds | planner p50 | p99 | max | field p50 | p99 | max | rest p50 | p99 | lockstep × real time |"
         );
-        println!("|---|---|---|---|---|---|---|---|---|");
+        println!("|---|---|---|---|---|---|---|---|---|---|---|");
         for (label, r) in [("repaired", &repair), ("recomputed", &whole)] {
             let mut plan: Vec<u64> = r.rounds.iter().map(|x| x.plan_ns).collect();
             let mut field: Vec<u64> = r.rounds.iter().map(|x| x.field.ns).collect();
             let p = [0.5, 0.99, 1.0].map(|q| quantile(&mut plan, q));
             let f = [0.5, 0.99, 1.0].map(|q| quantile(&mut field, q));
+            let mut rest: Vec<u64> = r
+                .rounds
+                .iter()
+                .map(|x| x.plan_ns.saturating_sub(x.field.ns))
+                .collect();
+            let o = [0.5, 0.99].map(|q| quantile(&mut rest, q));
             let rt = r.virtual_s / r.wall_s;
             println!(
-                "| {label} | {} | {:.0} | {:.0} | {:.0} | {:.0} | {:.0} | {:.0} | {rt:.1} |",
+                "| {label} | {} | {:.0} | {:.0} | {:.0} | {:.0} | {:.0} | {:.0} | {:.0} | {:.0} | {rt:.1} |",
                 r.rounds.len(),
                 us(p[0]),
                 us(p[1]),
                 us(p[2]),
                 us(f[0]),
                 us(f[1]),
-                us(f[2])
+                us(f[2]),
+                us(o[0]),
+                us(o[1])
             );
             modes.insert(
                 label.into(),
@@ -158,6 +222,7 @@ pub fn main(args: &BenchArgs) -> i32 {
                     "rounds": r.rounds.len(),
                     "planner_ns": {"p50": p[0], "p99": p[1], "max": p[2]},
                     "field_ns": {"p50": f[0], "p99": f[1], "max": f[2]},
+                    "rest_ns": {"p50": o[0], "p99": o[1]},
                     "realtime_factor": rt, "virtual_s": r.virtual_s, "wall_s": r.wall_s,
                     "reached": r.reached,
                 }),

@@ -55,13 +55,29 @@ impl LocalMap {
     }
 
     fn slot(c: [i64; 2]) -> usize {
+        Self::slot_row(c[1]) + Self::slot_column(c[0])
+    }
+
+    /// The part of a cell's slot that its row `y` (world cell) gives; with
+    /// [`LocalMap::slot_column`], for walking a window without a division per cell.
+    pub(super) fn slot_row(y: i64) -> usize {
         let n = GRID_CELLS as i64;
-        (c[1].rem_euclid(n) * n + c[0].rem_euclid(n)) as usize
+        (y.rem_euclid(n) * n) as usize
+    }
+
+    /// The part of a cell's slot that its column `x` (world cell) gives.
+    pub(super) fn slot_column(x: i64) -> usize {
+        x.rem_euclid(GRID_CELLS as i64) as usize
     }
 
     /// The remembered point of world cell `c`, and whether it was seen at this step.
     pub(super) fn get(&self, c: [i64; 2]) -> Option<([f64; 2], bool)> {
-        let cell = &self.cells[Self::slot(c)];
+        self.get_in(Self::slot(c), c)
+    }
+
+    /// [`LocalMap::get`] with the slot of `c` given (`slot_row(c[1]) + slot_column(c[0])`).
+    pub(super) fn get_in(&self, slot: usize, c: [i64; 2]) -> Option<([f64; 2], bool)> {
+        let cell = &self.cells[slot];
         let age = self.now_ms.wrapping_sub(cell.stamp_ms);
         (i64::from(cell.tag[0]) == c[0] && i64::from(cell.tag[1]) == c[1] && age <= self.memory_ms)
             .then(|| {

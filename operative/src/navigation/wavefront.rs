@@ -24,6 +24,18 @@
 //! for bit the one a recomputation gives; the tests check it over long random sequences and
 //! over lockstep runs ([`FieldMode::Verify`]).
 //!
+//! A whole recomputation (first round, new target, re-anchor, or a repair that spreads
+//! over 1/8 of the window) is Dijkstra with a bucket queue (Dial 1969, "Algorithm 360:
+//! shortest-path forest with topological ordering"): the buckets are half the shortest edge
+//! wide, so any cell of the lowest bucket is final and the field is the heap's, bit for
+//! bit; it costs about a third of a repair's expansion per cell (no decrease-key, no
+//! comparisons). The repair's queue stays a heap (its keys rise as well as fall), 4-ary,
+//! with each entry's key packed beside its cell. When changes lie upstream of most of the
+//! window (a wall newly seen across the only way ahead: every cell behind it is raised and
+//! lowered again), a repair gives up; after one that did, the next rounds recompute
+//! directly (1, 2, 4, then 8 rounds, until a repair succeeds again): the same field, at the
+//! recomputation's cost instead of a repair's cap plus it.
+//!
 //! Three parts of the former cost model (a window re-centred on the base every round, the
 //! obstacle distance measured to the exact points, the bias along the path recomputed from
 //! the base every round) changed something everywhere every round, and would have made a
@@ -70,6 +82,20 @@ const SOFT_COST: f32 = 3.0;
 const PATH_BIAS: f32 = 0.5;
 /// Longest path remembered for that bias (cells).
 const PATH_CAPACITY: usize = 512;
+/// The recomputation's buckets (m of path each): half the shortest edge (0.025 m: a cell's
+/// length at the least cost per metre, [`PATH_BIAS`]), so that a key's rounding never
+/// moves it past a whole edge; and how many (128 m of keys beyond the least root).
+const BUCKET_WIDTH: f32 = 0.0125;
+const BUCKETS: usize = 10_240;
+/// Keys are bucketed only below this (m): there f32 rounds a key by under 0.001 m.
+const BUCKET_BASE_MAX: f32 = 8_000.0;
+/// A repair gives up and recomputes after expanding 1/this of the window's cells.
+const REPAIR_CAP: usize = 4;
+/// The back-off recomputes directly for at most this many rounds after repairs gave up.
+const MAX_SKIPPED: u32 = 8;
+/// Children per node of the queue's heap: 4 halves its depth, and a node's children share
+/// a cache line.
+const HEAP_ARITY: usize = 4;
 /// Chamfer distance steps (in fifths of a cell).
 const CHAMFER_STRAIGHT: u16 = 5;
 const CHAMFER_DIAGONAL: u16 = 7;
@@ -111,6 +137,12 @@ pub struct FieldRound {
     /// Whether the round recomputed the whole window (first round, new target, re-anchor,
     /// or [`FieldMode::Recompute`]).
     pub whole: bool,
+    /// Whether the repair gave up (it had expanded 1/[`REPAIR_CAP`] of the window) and the
+    /// round recomputed instead.
+    pub gave_up: bool,
+    /// Whether the round recomputed without trying a repair, the repairs before it having
+    /// given up ([`FieldMode::Repair`]'s back-off).
+    pub skipped: bool,
     /// [`FieldMode::Verify`]: cells whose repaired value differs from the recomputed one
     /// (bit for bit), this round.
     pub mismatches: usize,
@@ -125,6 +157,10 @@ pub struct FieldTotals {
     pub rounds: u64,
     /// Rounds that recomputed the whole window.
     pub whole: u64,
+    /// Repairs that gave up and recomputed.
+    pub gave_up: u64,
+    /// Rounds that recomputed without trying a repair (the back-off).
+    pub skipped: u64,
     /// Cells whose inputs changed, summed over the rounds.
     pub changed: u64,
     /// Cells expanded, summed over the rounds.
@@ -160,9 +196,18 @@ pub(super) struct Wavefront {
     /// Cost to the target (m of path): the field; and its one-step lookahead.
     g: Box<[f32]>,
     rhs: Box<[f32]>,
-    /// Binary heap of inconsistent cells keyed by min(g, rhs), and each cell's slot in it.
-    heap: Box<[u32]>,
+    /// The queue: a [`HEAP_ARITY`]-ary heap of the inconsistent cells' entries (key and
+    /// cell, see [`Wavefront::entry`]), and each cell's slot in it.
+    heap: Box<[u64]>,
     heap_len: usize,
+    /// The recomputation's lazy queue (entries as in `heap`): room for every cell queued
+    /// once per neighbour that lowers it, and once as a root.
+    open: Box<[u64]>,
+    /// The recomputation's bucket queue: each bucket's first entry, and the entries' cells
+    /// and links (as many entries as the lazy queue has room for).
+    bucket_head: Box<[u32]>,
+    pool_cell: Box<[u32]>,
+    pool_next: Box<[u32]>,
     slot: Box<[u32]>,
     /// Cells on or beside the path that is followed.
     bias: Box<[bool]>,
@@ -179,6 +224,11 @@ pub(super) struct Wavefront {
     totals: FieldTotals,
     /// [`FieldMode::Verify`]: the recomputation beside the repair.
     shadow: Option<Box<Wavefront>>,
+    /// Whether this round's repair gave up; the rounds the back-off still recomputes
+    /// directly, and how many it will after the next repair that gives up.
+    gave_up: bool,
+    skip: u32,
+    backoff: u32,
     /// World cell of window cell (0, 0) of the field.
     pub(super) ready_origin: [i64; 2],
     /// Whether a field exists for the current target (a round has run since the reset).
@@ -205,6 +255,10 @@ impl Wavefront {
             rhs: filled(f32::INFINITY, n),
             heap: filled(0, n),
             heap_len: 0,
+            open: filled(0, 9 * n),
+            bucket_head: filled(u32::MAX, BUCKETS),
+            pool_cell: filled(0, 9 * n),
+            pool_next: filled(0, 9 * n),
             slot: filled(u32::MAX, n),
             bias: filled(false, n),
             path: filled([0, 0], PATH_CAPACITY),
@@ -214,6 +268,9 @@ impl Wavefront {
             last: FieldRound::default(),
             totals: FieldTotals::default(),
             shadow: None,
+            gave_up: false,
+            skip: 0,
+            backoff: 0,
             ready_origin: [0, 0],
             ready_valid: false,
         }
@@ -236,6 +293,8 @@ impl Wavefront {
     pub(super) fn reset(&mut self) {
         self.ready_valid = false;
         self.path_len = 0;
+        self.skip = 0;
+        self.backoff = 0;
         if let Some(s) = self.shadow.as_mut() {
             s.reset();
         }
@@ -258,12 +317,25 @@ impl Wavefront {
             self.anchor(centre, target);
         }
         let whole = reanchor || self.mode == FieldMode::Recompute;
+        // The back-off: after repairs that gave up (changes upstream of most of the window,
+        // as a wall newly seen ahead across the only way), recompute directly for 1, 2, 4,
+        // then 8 rounds before trying again. Not when verifying: every round repairs there.
+        let skipped = !whole && self.mode == FieldMode::Repair && self.skip > 0;
+        self.skip = self.skip.saturating_sub(u32::from(skipped));
         self.snapshot(map);
         let changed = self.inputs(whole);
-        let expanded = if whole {
+        self.gave_up = false;
+        let expanded = if whole || skipped {
             self.recompute()
         } else {
-            self.repair(changed)
+            let expanded = self.repair(changed);
+            if self.gave_up {
+                self.backoff = (self.backoff * 2).clamp(1, MAX_SKIPPED);
+                self.skip = self.backoff;
+            } else {
+                self.backoff = 0;
+            }
+            expanded
         };
         self.ready_origin = self.origin;
         self.ready_valid = true;
@@ -272,6 +344,8 @@ impl Wavefront {
             changed,
             expanded,
             whole,
+            gave_up: self.gave_up,
+            skipped,
             mismatches: 0,
             ns: 0,
         };
@@ -289,6 +363,8 @@ impl Wavefront {
         let t = &mut self.totals;
         t.rounds += 1;
         t.whole += u64::from(whole);
+        t.gave_up += u64::from(self.gave_up);
+        t.skipped += u64::from(skipped);
         t.changed += changed as u64;
         t.expanded += expanded as u64;
         t.mismatches += self.last.mismatches as u64;
@@ -372,23 +448,28 @@ impl Wavefront {
 
     /// The snapshot of the grid: the occupied cells, and the two distance fields.
     fn snapshot(&mut self, map: &LocalMap) {
-        for i in 0..FIELD_CELLS * FIELD_CELLS {
-            let w = [
-                self.origin[0] + (i % FIELD_CELLS) as i64,
-                self.origin[1] + (i / FIELD_CELLS) as i64,
-            ];
-            let hit = map.get(w);
-            self.seen[i] = hit.is_some();
-            self.near[i] = if hit.is_some() { 0 } else { u16::MAX };
-            self.dist[i] = match hit {
-                // The seed is the distance from the cell's centre to the point in it.
-                Some((p, _)) => {
-                    let c = Self::centre(self.origin, i);
-                    let e = (p[0] - c[0]).hypot(p[1] - c[1]) / GRID_CELL;
-                    (e * f64::from(CHAMFER_STRAIGHT)).round() as u16
-                }
-                None => u16::MAX,
-            };
+        let mut columns = [0usize; FIELD_CELLS];
+        for (x, c) in columns.iter_mut().enumerate() {
+            *c = LocalMap::slot_column(self.origin[0] + x as i64);
+        }
+        for y in 0..FIELD_CELLS {
+            let wy = self.origin[1] + y as i64;
+            let row = LocalMap::slot_row(wy);
+            for (x, &column) in columns.iter().enumerate() {
+                let i = y * FIELD_CELLS + x;
+                let hit = map.get_in(row + column, [self.origin[0] + x as i64, wy]);
+                self.seen[i] = hit.is_some();
+                self.near[i] = if hit.is_some() { 0 } else { u16::MAX };
+                self.dist[i] = match hit {
+                    // The seed is the distance from the cell's centre to the point in it.
+                    Some((p, _)) => {
+                        let c = Self::centre(self.origin, i);
+                        let e = (p[0] - c[0]).hypot(p[1] - c[1]) / GRID_CELL;
+                        (e * f64::from(CHAMFER_STRAIGHT)).round() as u16
+                    }
+                    None => u16::MAX,
+                };
+            }
         }
         for forward in [true, false] {
             chamfer_pass(&mut self.dist, forward);
@@ -433,33 +514,127 @@ impl Wavefront {
         len * GRID_CELL as f32 * 0.5 * (a + b)
     }
 
-    /// The neighbours of cell `i` inside the window: (cell, length in cells).
-    fn neighbours(i: usize) -> impl Iterator<Item = (usize, f32)> {
-        let n = FIELD_CELLS as i32;
-        let (x, y) = ((i % FIELD_CELLS) as i32, (i / FIELD_CELLS) as i32);
-        NEIGHBOURS.iter().filter_map(move |&(dx, dy, len)| {
-            let (vx, vy) = (x + dx, y + dy);
-            (vx >= 0 && vy >= 0 && vx < n && vy < n).then_some(((vy * n + vx) as usize, len))
-        })
+    /// The neighbours of cell `i` inside the window: (cell, length in cells), and how many
+    /// (8 inside the window; the offsets without a bounds check there, the common case).
+    #[inline(always)]
+    fn neighbours(i: usize) -> ([(usize, f32); 8], usize) {
+        let n = FIELD_CELLS;
+        let (x, y) = (i % n, i / n);
+        let mut out = [(0, 0.0); 8];
+        if x > 0 && y > 0 && x + 1 < n && y + 1 < n {
+            for (o, &(dx, dy, len)) in out.iter_mut().zip(NEIGHBOURS.iter()) {
+                let step = dy as isize * n as isize + dx as isize;
+                *o = (i.wrapping_add_signed(step), len);
+            }
+            return (out, 8);
+        }
+        let mut count = 0;
+        for &(dx, dy, len) in &NEIGHBOURS {
+            let (vx, vy) = (x as i64 + i64::from(dx), y as i64 + i64::from(dy));
+            if vx >= 0 && vy >= 0 && vx < n as i64 && vy < n as i64 {
+                out[count] = ((vy as usize) * n + vx as usize, len);
+                count += 1;
+            }
+        }
+        (out, count)
     }
 
     /// The whole field from its inputs: every cell unknown, the roots queued, expanded in
-    /// order (Dijkstra). Returns the cells expanded.
+    /// order (Dijkstra). The queue is a bucket queue (Dial's) for keys within
+    /// [`BUCKETS`] × [`BUCKET_WIDTH`] of the least root, a lazy heap beyond (the inflated
+    /// zones, a far target): a bucket is narrower than the shortest edge, so every cell of
+    /// the lowest bucket is final whatever the order it is taken in, and the field is the
+    /// one a heap gives, bit for bit (each cell's value is the least over its neighbours,
+    /// all of them settled first when they lead to it). A cell lowered again is queued
+    /// again; its older entries are skipped. Every cell ends consistent (`g = rhs`,
+    /// nothing queued), as the repair expects. Returns the cells expanded.
     fn recompute(&mut self) -> usize {
         self.g.fill(f32::INFINITY);
         self.slot.fill(u32::MAX);
         self.heap_len = 0;
+        self.bucket_head.fill(u32::MAX);
+        let mut base = f32::INFINITY;
         for i in 0..FIELD_CELLS * FIELD_CELLS {
             self.rhs[i] = if self.occupied[i] {
                 f32::INFINITY
             } else {
                 self.seed[i]
             };
+            base = base.min(self.rhs[i]);
+        }
+        // Buckets only where a key's rounding is far below a bucket (f32 keeps 2⁻²⁴ of it).
+        let bucketed = base.is_finite() && base < BUCKET_BASE_MAX;
+        let mut queue = Open {
+            base: if bucketed { base } else { f32::INFINITY },
+            next_free: 0,
+            current: 0,
+            heap_len: 0,
+        };
+        for i in 0..FIELD_CELLS * FIELD_CELLS {
             if self.rhs[i].is_finite() {
-                self.queue(i);
+                self.open_push(&mut queue, self.rhs[i], i);
             }
         }
-        self.settle(false)
+        let mut expanded = 0;
+        while let Some((key, u)) = self.open_pop(&mut queue) {
+            if self.g[u].is_finite() || key.to_bits() != self.rhs[u].to_bits() {
+                continue; // settled already, or queued again at a lower key since
+            }
+            expanded += 1;
+            self.g[u] = key;
+            let ku = self.step_cost[u];
+            let (near, count) = Self::neighbours(u);
+            for &(v, len) in &near[..count] {
+                if self.occupied[v] || self.g[v].is_finite() {
+                    continue;
+                }
+                let c = key + Self::edge(len, ku, self.step_cost[v]);
+                if c < self.rhs[v] {
+                    self.rhs[v] = c;
+                    self.open_push(&mut queue, c, v);
+                }
+            }
+        }
+        expanded
+    }
+
+    /// Queues cell `i` at `key` in the recomputation's queue.
+    fn open_push(&mut self, q: &mut Open, key: f32, i: usize) {
+        let offset = (key - q.base) * (1.0 / BUCKET_WIDTH);
+        if offset >= 0.0 && offset < BUCKETS as f32 {
+            let b = offset as usize;
+            let p = q.next_free;
+            q.next_free += 1;
+            self.pool_cell[p] = i as u32;
+            self.pool_next[p] = self.bucket_head[b];
+            self.bucket_head[b] = p as u32;
+        } else {
+            heap_push(&mut self.open, &mut q.heap_len, entry(key, i));
+        }
+    }
+
+    /// Takes a cell of the lowest bucket, or the least of the heap once the buckets are
+    /// empty: (key, cell).
+    fn open_pop(&mut self, q: &mut Open) -> Option<(f32, usize)> {
+        while q.current < BUCKETS {
+            let p = self.bucket_head[q.current];
+            if p != u32::MAX {
+                self.bucket_head[q.current] = self.pool_next[p as usize];
+                let u = self.pool_cell[p as usize] as usize;
+                // Its key is its lookahead, unless that was lowered to another bucket since
+                // (then this entry is stale: NaN, skipped).
+                let k = self.rhs[u];
+                let b = ((k - q.base) * (1.0 / BUCKET_WIDTH)) as usize;
+                return Some((if b == q.current { k } else { f32::NAN }, u));
+            }
+            q.current += 1;
+        }
+        heap_pop(&mut self.open, &mut q.heap_len).map(|e| {
+            (
+                f32::from_bits((e >> 32) as u32),
+                (e & u64::from(u32::MAX)) as usize,
+            )
+        })
     }
 
     /// Repairs the field after the `changed` cells' inputs changed: the lookahead of those
@@ -469,11 +644,12 @@ impl Wavefront {
         for k in 0..changed {
             let c = self.changed[k] as usize;
             self.update(c);
-            for (v, _) in Self::neighbours(c) {
+            let (near, count) = Self::neighbours(c);
+            for &(v, _) in &near[..count] {
                 self.update(v);
             }
         }
-        self.settle(true)
+        self.settle()
     }
 
     /// Recomputes the lookahead of cell `u` from its neighbours and its seed, and queues or
@@ -484,7 +660,8 @@ impl Wavefront {
         } else {
             let ku = self.step_cost[u];
             let mut r = self.seed[u];
-            for (v, len) in Self::neighbours(u) {
+            let (near, count) = Self::neighbours(u);
+            for &(v, len) in &near[..count] {
                 if !self.occupied[v] {
                     r = r.min(self.g[v] + Self::edge(len, self.step_cost[v], ku));
                 }
@@ -502,13 +679,13 @@ impl Wavefront {
             (true, true) => self.remove(u),
             (false, true) => {
                 let k = self.slot[u] as usize;
+                self.heap[k] = self.entry(u);
                 self.sift_up(k);
                 self.sift_down(self.slot[u] as usize);
             }
             (false, false) => {
                 let k = self.heap_len;
-                self.heap[k] = u as u32;
-                self.slot[u] = k as u32;
+                self.heap[k] = self.entry(u);
                 self.heap_len += 1;
                 self.sift_up(k);
             }
@@ -519,28 +696,27 @@ impl Wavefront {
     /// Expands the inconsistent cells in order of their key until none is left: a lowered
     /// cell takes its lookahead and lowers its neighbours'; a raised one is reset and its
     /// neighbours that it supported are re-derived. Each cell is expanded at most twice
-    /// (once raised, once lowered); a repair that has expanded a quarter of the window's
-    /// cells (a raise spreading far, each of its cells expanded twice) is on its way to
-    /// costing more than a recomputation, and recomputes instead (the same field): a round
-    /// costs at most 1.25 recomputations. `repairing`: that guard is on (a recomputation
-    /// expands each cell once).
-    fn settle(&mut self, repairing: bool) -> usize {
-        let cap = if repairing {
-            FIELD_CELLS * FIELD_CELLS / 4
-        } else {
-            usize::MAX
-        };
+    /// (once raised, once lowered), at about three times the cost of a recomputation's
+    /// expansion (the bucket queue); a repair that has expanded 1/[`REPAIR_CAP`] of the
+    /// window's cells (a raise spreading far, each of its cells expanded twice) is on its
+    /// way to costing more than a recomputation, and recomputes instead (the same field): a
+    /// round costs at most about 1.4 recomputations.
+    fn settle(&mut self) -> usize {
+        let cap = FIELD_CELLS * FIELD_CELLS / REPAIR_CAP;
         let mut expanded = 0;
         while let Some(u) = self.pop() {
             expanded += 1;
             if expanded > cap {
+                self.heap_len = 0;
+                self.gave_up = true;
                 return expanded + self.recompute();
             }
             let ku = self.step_cost[u];
             if self.g[u] > self.rhs[u] {
                 self.g[u] = self.rhs[u];
                 let gu = self.g[u];
-                for (v, len) in Self::neighbours(u) {
+                let (near, count) = Self::neighbours(u);
+                for &(v, len) in &near[..count] {
                     if self.occupied[v] {
                         continue;
                     }
@@ -554,7 +730,8 @@ impl Wavefront {
                 let old = self.g[u];
                 self.g[u] = f32::INFINITY;
                 self.update(u);
-                for (v, len) in Self::neighbours(u) {
+                let (near, count) = Self::neighbours(u);
+                for &(v, len) in &near[..count] {
                     if !self.occupied[v]
                         && self.rhs[v].to_bits()
                             == (old + Self::edge(len, ku, self.step_cost[v])).to_bits()
@@ -567,52 +744,53 @@ impl Wavefront {
         expanded
     }
 
-    /// The key of queued cell `i`.
-    fn key(&self, i: usize) -> f32 {
-        self.g[i].min(self.rhs[i])
+    /// The queue's entry of cell `i`: its key min(g, rhs) in the high half (a non-negative
+    /// f32's bits order as its value), the cell in the low half (ties by cell).
+    fn entry(&self, i: usize) -> u64 {
+        entry(self.g[i].min(self.rhs[i]), i)
     }
 
-    fn put(&mut self, k: usize, i: usize) {
-        self.heap[k] = i as u32;
-        self.slot[i] = k as u32;
+    /// Writes entry `e` at position `k` of the heap.
+    fn put(&mut self, k: usize, e: u64) {
+        self.heap[k] = e;
+        self.slot[(e & u64::from(u32::MAX)) as usize] = k as u32;
     }
 
     fn sift_up(&mut self, mut k: usize) {
-        let i = self.heap[k] as usize;
-        let key = self.key(i);
+        let e = self.heap[k];
         while k > 0 {
-            let parent = (k - 1) / 2;
-            let p = self.heap[parent] as usize;
-            if self.key(p) <= key {
+            let parent = (k - 1) / HEAP_ARITY;
+            let p = self.heap[parent];
+            if p <= e {
                 break;
             }
             self.put(k, p);
             k = parent;
         }
-        self.put(k, i);
+        self.put(k, e);
     }
 
     fn sift_down(&mut self, mut k: usize) {
-        let i = self.heap[k] as usize;
-        let key = self.key(i);
+        let e = self.heap[k];
         loop {
-            let mut child = 2 * k + 1;
-            if child >= self.heap_len {
+            let first = HEAP_ARITY * k + 1;
+            if first >= self.heap_len {
                 break;
             }
-            if child + 1 < self.heap_len
-                && self.key(self.heap[child + 1] as usize) < self.key(self.heap[child] as usize)
-            {
-                child += 1;
+            let end = (first + HEAP_ARITY).min(self.heap_len);
+            let (mut child, mut least) = (first, self.heap[first]);
+            for c in first + 1..end {
+                if self.heap[c] < least {
+                    (child, least) = (c, self.heap[c]);
+                }
             }
-            let c = self.heap[child] as usize;
-            if self.key(c) >= key {
+            if least >= e {
                 break;
             }
-            self.put(k, c);
+            self.put(k, least);
             k = child;
         }
-        self.put(k, i);
+        self.put(k, e);
     }
 
     /// Takes queued cell `u` out of the queue.
@@ -621,10 +799,11 @@ impl Wavefront {
         self.slot[u] = u32::MAX;
         self.heap_len -= 1;
         if k < self.heap_len {
-            let last = self.heap[self.heap_len] as usize;
+            let last = self.heap[self.heap_len];
             self.put(k, last);
             self.sift_up(k);
-            self.sift_down(self.slot[last] as usize);
+            let at = self.slot[(last & u64::from(u32::MAX)) as usize] as usize;
+            self.sift_down(at);
         }
     }
 
@@ -633,7 +812,7 @@ impl Wavefront {
         if self.heap_len == 0 {
             return None;
         }
-        let top = self.heap[0] as usize;
+        let top = (self.heap[0] & u64::from(u32::MAX)) as usize;
         self.remove(top);
         Some(top)
     }
@@ -653,7 +832,8 @@ impl Wavefront {
                 len += 1;
                 inside &= self.bias[i];
                 let mut best = i;
-                for (v, _) in Self::neighbours(i) {
+                let (near, count) = Self::neighbours(i);
+                for &(v, _) in &near[..count] {
                     if self.g[v] < self.g[best] {
                         best = v;
                     }
@@ -748,43 +928,127 @@ impl Wavefront {
     }
 }
 
-/// One raster pass of the chamfer distance transform over a window's field.
+/// The recomputation's queue position: the key of bucket 0, the next free entry, the
+/// lowest bucket that may hold entries, and the heap's length.
+struct Open {
+    base: f32,
+    next_free: usize,
+    current: usize,
+    heap_len: usize,
+}
+
+/// A queue entry: key `key` (non-negative: its bits order as its value) in the high half,
+/// cell `i` in the low half (ties by cell).
+fn entry(key: f32, i: usize) -> u64 {
+    (u64::from(key.to_bits()) << 32) | i as u64
+}
+
+/// Pushes `e` on the [`HEAP_ARITY`]-ary min-heap `heap[..len]` (the recomputation's lazy
+/// queue: no slots, a cell may be in it more than once).
+fn heap_push(heap: &mut [u64], len: &mut usize, e: u64) {
+    let mut k = *len;
+    *len += 1;
+    while k > 0 {
+        let parent = (k - 1) / HEAP_ARITY;
+        if heap[parent] <= e {
+            break;
+        }
+        heap[k] = heap[parent];
+        k = parent;
+    }
+    heap[k] = e;
+}
+
+/// Takes the least entry of the min-heap `heap[..len]`.
+fn heap_pop(heap: &mut [u64], len: &mut usize) -> Option<u64> {
+    if *len == 0 {
+        return None;
+    }
+    let top = heap[0];
+    *len -= 1;
+    let e = heap[*len];
+    let mut k = 0;
+    loop {
+        let first = HEAP_ARITY * k + 1;
+        if first >= *len {
+            break;
+        }
+        let end = (first + HEAP_ARITY).min(*len);
+        let (mut child, mut least) = (first, heap[first]);
+        for (c, &v) in heap.iter().enumerate().take(end).skip(first + 1) {
+            if v < least {
+                (child, least) = (c, v);
+            }
+        }
+        if least >= e {
+            break;
+        }
+        heap[k] = least;
+        k = child;
+    }
+    heap[k] = e;
+    Some(top)
+}
+
+/// One raster pass of the chamfer distance transform over a window's field: forward from
+/// the top left (each cell from its left and upper neighbours), or backward from the
+/// bottom right (from its right and lower ones), row by row.
 fn chamfer_pass(d: &mut [u16], forward: bool) {
     let n = FIELD_CELLS;
-    let relax = |d: &mut [u16], i: usize, j: usize, w: u16| {
-        let v = d[j].saturating_add(w);
-        if v < d[i] {
-            d[i] = v;
-        }
+    let relax = |a: u16, b: u16, w: u16| a.min(b.saturating_add(w));
+    // Each row: first from the row before it (independent cells, vectorised), then along
+    // the row (each cell from the one just done).
+    let rows: &mut dyn Iterator<Item = usize> = if forward {
+        &mut (0..n)
+    } else {
+        &mut (0..n).rev()
     };
-    for k in 0..n * n {
-        let i = if forward { k } else { n * n - 1 - k };
-        let (x, y) = (i % n, i / n);
+    for y in rows {
         if forward {
-            if x > 0 {
-                relax(d, i, i - 1, CHAMFER_STRAIGHT);
-            }
             if y > 0 {
-                relax(d, i, i - n, CHAMFER_STRAIGHT);
-                if x > 0 {
-                    relax(d, i, i - n - 1, CHAMFER_DIAGONAL);
+                let (above, row) = d[(y - 1) * n..(y + 1) * n].split_at_mut(n);
+                row[0] = relax(
+                    relax(row[0], above[0], CHAMFER_STRAIGHT),
+                    above[1],
+                    CHAMFER_DIAGONAL,
+                );
+                row[n - 1] = relax(
+                    relax(row[n - 1], above[n - 1], CHAMFER_STRAIGHT),
+                    above[n - 2],
+                    CHAMFER_DIAGONAL,
+                );
+                for x in 1..n - 1 {
+                    let v = relax(row[x], above[x], CHAMFER_STRAIGHT);
+                    let v = relax(v, above[x - 1], CHAMFER_DIAGONAL);
+                    row[x] = relax(v, above[x + 1], CHAMFER_DIAGONAL);
                 }
-                if x + 1 < n {
-                    relax(d, i, i - n + 1, CHAMFER_DIAGONAL);
-                }
+            }
+            let row = &mut d[y * n..(y + 1) * n];
+            for x in 1..n {
+                row[x] = relax(row[x], row[x - 1], CHAMFER_STRAIGHT);
             }
         } else {
-            if x + 1 < n {
-                relax(d, i, i + 1, CHAMFER_STRAIGHT);
-            }
             if y + 1 < n {
-                relax(d, i, i + n, CHAMFER_STRAIGHT);
-                if x + 1 < n {
-                    relax(d, i, i + n + 1, CHAMFER_DIAGONAL);
+                let (row, below) = d[y * n..(y + 2) * n].split_at_mut(n);
+                row[0] = relax(
+                    relax(row[0], below[0], CHAMFER_STRAIGHT),
+                    below[1],
+                    CHAMFER_DIAGONAL,
+                );
+                row[n - 1] = relax(
+                    relax(row[n - 1], below[n - 1], CHAMFER_STRAIGHT),
+                    below[n - 2],
+                    CHAMFER_DIAGONAL,
+                );
+                for x in 1..n - 1 {
+                    let v = relax(row[x], below[x], CHAMFER_STRAIGHT);
+                    let v = relax(v, below[x - 1], CHAMFER_DIAGONAL);
+                    row[x] = relax(v, below[x + 1], CHAMFER_DIAGONAL);
                 }
-                if x > 0 {
-                    relax(d, i, i + n - 1, CHAMFER_DIAGONAL);
-                }
+            }
+            let row = &mut d[y * n..(y + 1) * n];
+            for x in (0..n - 1).rev() {
+                row[x] = relax(row[x], row[x + 1], CHAMFER_STRAIGHT);
             }
         }
     }
@@ -856,6 +1120,58 @@ mod tests {
             }
         }
         cost
+    }
+
+    /// The reference chamfer pass, cell by cell with its bounds checked, as it was written
+    /// before the row-wise one.
+    fn chamfer_reference(d: &mut [u16], forward: bool) {
+        let n = FIELD_CELLS as i64;
+        let relax = |d: &mut [u16], i: usize, x: i64, y: i64, w: u16| {
+            if x >= 0 && y >= 0 && x < n && y < n {
+                let v = d[(y * n + x) as usize].saturating_add(w);
+                if v < d[i] {
+                    d[i] = v;
+                }
+            }
+        };
+        let (s, dd) = (CHAMFER_STRAIGHT, CHAMFER_DIAGONAL);
+        for k in 0..(n * n) as usize {
+            let i = if forward { k } else { (n * n) as usize - 1 - k };
+            let (x, y) = (i as i64 % n, i as i64 / n);
+            let f = if forward { -1 } else { 1 };
+            relax(d, i, x + f, y, s);
+            relax(d, i, x, y + f, s);
+            relax(d, i, x - 1, y + f, dd);
+            relax(d, i, x + 1, y + f, dd);
+        }
+    }
+
+    /// The row-wise chamfer passes give the reference's distances, cell for cell, from
+    /// seeds anywhere (borders and corners included).
+    #[test]
+    fn the_chamfer_passes_match_the_reference() {
+        let mut rng = Rng(0x5eed);
+        for round in 0..20 {
+            let cells = FIELD_CELLS * FIELD_CELLS;
+            let mut a = vec![u16::MAX; cells];
+            let seeds = 1 + (rng.next() * 60.0) as usize;
+            for k in 0..seeds {
+                let i = match (round, k) {
+                    (0, 0) => 0,
+                    (0, 1) => cells - 1,
+                    (1, 0) => FIELD_CELLS - 1,
+                    (1, 1) => cells - FIELD_CELLS,
+                    _ => (rng.next() * cells as f64) as usize % cells,
+                };
+                a[i] = (rng.next() * 4.0) as u16;
+            }
+            let mut b = a.clone();
+            for forward in [true, false] {
+                chamfer_pass(&mut a, forward);
+                chamfer_reference(&mut b, forward);
+            }
+            assert_eq!(a, b, "round {round}");
+        }
     }
 
     /// A small seeded generator (xorshift64*): the sequences are the same every run.
