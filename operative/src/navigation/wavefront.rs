@@ -1188,6 +1188,85 @@ mod tests {
         }
     }
 
+    /// The back-off: a wall that comes and goes across the way between the base and the
+    /// target changes the value of every cell behind it, so each repair gives up; after
+    /// one, the next 1, 2, 4, then 8 rounds recompute directly, a repair that succeeds ends
+    /// the back-off, and the field is a recomputation's after every round.
+    #[test]
+    fn repairs_that_give_up_back_off_to_recomputations() {
+        let pose = Pose2::default();
+        let target = Pose2 {
+            x: 3.0,
+            y: 0.0,
+            theta: 0.0,
+        };
+        let mut wall = ObstacleSet::new();
+        for k in 0..120 {
+            wall.push(1.5, -3.0 + 0.05 * f64::from(k));
+        }
+        let mut map = LocalMap::new();
+        let mut repaired = Wavefront::new(0.37, 0.59);
+        let mut recomputed = Wavefront::new(0.37, 0.59);
+        recomputed.set_mode(FieldMode::Recompute);
+        let mut flags = Vec::new();
+        for round in 0..52u32 {
+            map.now_ms = map.now_ms.wrapping_add(50);
+            map.step = map.step.wrapping_add(1);
+            // Rounds 0-29: the wall in one round of two (forgotten in the other); 30-44:
+            // none; from 45 on: the wall, to stay.
+            if (round < 30 && round % 2 == 0) || round >= 45 {
+                map.insert(pose, &wall, 0.6);
+            } else if round < 45 {
+                map.now_ms = map.now_ms.wrapping_add(9_000);
+            }
+            repaired.round(pose, target, &map);
+            recomputed.round(pose, target, &map);
+            let differ = repaired
+                .g
+                .iter()
+                .zip(recomputed.g.iter())
+                .filter(|(a, b)| a.to_bits() != b.to_bits())
+                .count();
+            assert_eq!(differ, 0, "round {round}: not the recomputed field");
+            let last = repaired.last_round();
+            flags.push((last.gave_up, last.skipped));
+        }
+        // The rounds skipped after each repair that gave up, in order.
+        let mut runs = Vec::new();
+        let mut k = 1;
+        while k < flags.len() {
+            if flags[k].0 {
+                let skipped = flags[k + 1..].iter().take_while(|f| f.1).count();
+                runs.push(skipped);
+                k += skipped;
+            }
+            k += 1;
+        }
+        assert!(
+            runs.len() >= 4,
+            "repairs gave up {} times: {flags:?}",
+            runs.len()
+        );
+        assert_eq!(&runs[..4], &[1, 2, 4, 8], "{flags:?}");
+        // The back-off stays at 8 while the repairs give up.
+        assert!(runs[4..runs.len() - 1].iter().all(|&r| r == 8), "{flags:?}");
+        // With the wall gone, the repairs succeed (nothing changes) and end the back-off:
+        // the wall coming back makes one repair give up, then one round recomputes.
+        assert!(
+            flags[38..45]
+                .iter()
+                .all(|&(gave_up, skipped)| !gave_up && !skipped),
+            "{flags:?}"
+        );
+        assert_eq!(
+            &flags[45..48],
+            &[(true, false), (false, true), (false, false)]
+        );
+        assert_eq!(*runs.last().expect("runs"), 1);
+        let totals = repaired.totals();
+        assert_eq!(totals.skipped, runs.iter().sum::<usize>() as u64);
+    }
+
     /// Over long random sequences of changes (boxes appearing, moving and vanishing, points
     /// forgotten with time or seen through, the base driving and jumping, targets in and
     /// off the window), the repaired field is, after every round, bit for bit the field a
