@@ -599,6 +599,7 @@ impl Wavefront {
     }
 
     /// Queues cell `i` at `key` in the recomputation's queue.
+    #[inline(always)]
     fn open_push(&mut self, q: &mut Open, key: f32, i: usize) {
         let offset = (key - q.base) * (1.0 / BUCKET_WIDTH);
         if offset >= 0.0 && offset < BUCKETS as f32 {
@@ -615,6 +616,7 @@ impl Wavefront {
 
     /// Takes a cell of the lowest bucket, or the least of the heap once the buckets are
     /// empty: (key, cell).
+    #[inline(always)]
     fn open_pop(&mut self, q: &mut Open) -> Option<(f32, usize)> {
         while q.current < BUCKETS {
             let p = self.bucket_head[q.current];
