@@ -1271,7 +1271,10 @@ fn the_page_shows_each_state_at_a_glance_at_1385_and_1024_px() {
         assert!(text(&a, "banner-text").await.contains("alice (page"), "{}", text(&a, "banner-text").await);
         assert!(text(&a, "sa-mode").await.contains("supervisory"));
         assert_eq!(text(&a, "hdr-mission").await, "no mission");
-        assert!(text(&a, "hdr-link").await.contains("no gateway"), "{}", text(&a, "hdr-link").await);
+        // The header's fields are written by the page's tick, which a loaded machine can
+        // delay past the banner (seen once: "link: ?" still, in a full suite run).
+        until(&a, "the link: no gateway", Duration::from_secs(10),
+            "return /no gateway/.test(document.getElementById('hdr-link').textContent)").await;
         until(&a, "state and camera ages", Duration::from_secs(10),
             "return /state [\\d.]+ m?s old · camera frame [\\d.]+ m?s old/.test(document.getElementById('hdr-age').textContent)").await;
         // People: both operators of the file are named, bob not here yet.
