@@ -997,7 +997,6 @@ fn heap_pop(heap: &mut [u64], len: &mut usize) -> Option<u64> {
 /// bottom right (from its right and lower ones), row by row.
 fn chamfer_pass(d: &mut [u16], forward: bool) {
     let n = FIELD_CELLS;
-    let relax = |a: u16, b: u16, w: u16| a.min(b.saturating_add(w));
     // Each row: first from the row before it (independent cells, vectorised), then along
     // the row (each cell from the one just done).
     let rows: &mut dyn Iterator<Item = usize> = if forward {
@@ -1006,53 +1005,47 @@ fn chamfer_pass(d: &mut [u16], forward: bool) {
         &mut (0..n).rev()
     };
     for y in rows {
-        if forward {
+        let row = if forward {
             if y > 0 {
                 let (above, row) = d[(y - 1) * n..(y + 1) * n].split_at_mut(n);
-                row[0] = relax(
-                    relax(row[0], above[0], CHAMFER_STRAIGHT),
-                    above[1],
-                    CHAMFER_DIAGONAL,
-                );
-                row[n - 1] = relax(
-                    relax(row[n - 1], above[n - 1], CHAMFER_STRAIGHT),
-                    above[n - 2],
-                    CHAMFER_DIAGONAL,
-                );
-                for x in 1..n - 1 {
-                    let v = relax(row[x], above[x], CHAMFER_STRAIGHT);
-                    let v = relax(v, above[x - 1], CHAMFER_DIAGONAL);
-                    row[x] = relax(v, above[x + 1], CHAMFER_DIAGONAL);
-                }
+                chamfer_from_row(row, above);
             }
-            let row = &mut d[y * n..(y + 1) * n];
-            for x in 1..n {
-                row[x] = relax(row[x], row[x - 1], CHAMFER_STRAIGHT);
-            }
+            &mut d[y * n..(y + 1) * n]
         } else {
             if y + 1 < n {
                 let (row, below) = d[y * n..(y + 2) * n].split_at_mut(n);
-                row[0] = relax(
-                    relax(row[0], below[0], CHAMFER_STRAIGHT),
-                    below[1],
-                    CHAMFER_DIAGONAL,
-                );
-                row[n - 1] = relax(
-                    relax(row[n - 1], below[n - 1], CHAMFER_STRAIGHT),
-                    below[n - 2],
-                    CHAMFER_DIAGONAL,
-                );
-                for x in 1..n - 1 {
-                    let v = relax(row[x], below[x], CHAMFER_STRAIGHT);
-                    let v = relax(v, below[x - 1], CHAMFER_DIAGONAL);
-                    row[x] = relax(v, below[x + 1], CHAMFER_DIAGONAL);
-                }
+                chamfer_from_row(row, below);
             }
-            let row = &mut d[y * n..(y + 1) * n];
+            &mut d[y * n..(y + 1) * n]
+        };
+        if forward {
+            for x in 1..n {
+                row[x] = chamfer_relax(row[x], row[x - 1], CHAMFER_STRAIGHT);
+            }
+        } else {
             for x in (0..n - 1).rev() {
-                row[x] = relax(row[x], row[x + 1], CHAMFER_STRAIGHT);
+                row[x] = chamfer_relax(row[x], row[x + 1], CHAMFER_STRAIGHT);
             }
         }
+    }
+}
+
+/// A chamfer step: `a`, or `b` one step of weight `w` away if that is nearer.
+fn chamfer_relax(a: u16, b: u16, w: u16) -> u16 {
+    a.min(b.saturating_add(w))
+}
+
+/// Each cell of `row` from the three cells of the adjacent row `other` (straight and both
+/// diagonals) that a raster pass has already done.
+fn chamfer_from_row(row: &mut [u16], other: &[u16]) {
+    let n = row.len();
+    let (s, g) = (CHAMFER_STRAIGHT, CHAMFER_DIAGONAL);
+    row[0] = chamfer_relax(chamfer_relax(row[0], other[0], s), other[1], g);
+    row[n - 1] = chamfer_relax(chamfer_relax(row[n - 1], other[n - 1], s), other[n - 2], g);
+    for x in 1..n - 1 {
+        let v = chamfer_relax(row[x], other[x], s);
+        let v = chamfer_relax(v, other[x - 1], g);
+        row[x] = chamfer_relax(v, other[x + 1], g);
     }
 }
 
