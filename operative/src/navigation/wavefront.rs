@@ -631,12 +631,7 @@ impl Wavefront {
             }
             q.current += 1;
         }
-        heap_pop(&mut self.open, &mut q.heap_len).map(|e| {
-            (
-                f32::from_bits((e >> 32) as u32),
-                (e & u64::from(u32::MAX)) as usize,
-            )
-        })
+        heap_pop(&mut self.open, &mut q.heap_len).map(|e| (entry_key(e), entry_cell(e)))
     }
 
     /// Repairs the field after the `changed` cells' inputs changed: the lookahead of those
@@ -709,7 +704,6 @@ impl Wavefront {
         while let Some(u) = self.pop() {
             expanded += 1;
             if expanded > cap {
-                self.heap_len = 0;
                 self.gave_up = true;
                 return expanded + self.recompute();
             }
@@ -755,7 +749,7 @@ impl Wavefront {
     /// Writes entry `e` at position `k` of the heap.
     fn put(&mut self, k: usize, e: u64) {
         self.heap[k] = e;
-        self.slot[(e & u64::from(u32::MAX)) as usize] = k as u32;
+        self.slot[entry_cell(e)] = k as u32;
     }
 
     fn sift_up(&mut self, mut k: usize) {
@@ -804,7 +798,7 @@ impl Wavefront {
             let last = self.heap[self.heap_len];
             self.put(k, last);
             self.sift_up(k);
-            let at = self.slot[(last & u64::from(u32::MAX)) as usize] as usize;
+            let at = self.slot[entry_cell(last)] as usize;
             self.sift_down(at);
         }
     }
@@ -814,7 +808,7 @@ impl Wavefront {
         if self.heap_len == 0 {
             return None;
         }
-        let top = (self.heap[0] & u64::from(u32::MAX)) as usize;
+        let top = entry_cell(self.heap[0]);
         self.remove(top);
         Some(top)
     }
@@ -943,6 +937,16 @@ struct Open {
 /// cell `i` in the low half (ties by cell).
 fn entry(key: f32, i: usize) -> u64 {
     (u64::from(key.to_bits()) << 32) | i as u64
+}
+
+/// The key of a queue entry.
+fn entry_key(e: u64) -> f32 {
+    f32::from_bits((e >> 32) as u32)
+}
+
+/// The cell of a queue entry.
+fn entry_cell(e: u64) -> usize {
+    (e & u64::from(u32::MAX)) as usize
 }
 
 /// Pushes `e` on the [`HEAP_ARITY`]-ary min-heap `heap[..len]` (the recomputation's lazy
